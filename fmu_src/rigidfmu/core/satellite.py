@@ -1,0 +1,276 @@
+"""Newton-Euler model of a cube satellite with an optional point mass on one corner.
+
+State (all about the composite center of mass):
+
+    r' = v                                       (inertial frame)
+    v' = -mu r / |r|^3 + F_ext / m_total
+    R' = R hat(omega)                            (R = R_ib, body -> inertial)
+    J_c omega' = tau - omega x (J_c omega)       (body frame, Euler's equation)
+    tau = tau_ext + 3 mu / |r|^5  r_b x (J_c r_b),  r_b = R^T r   (gravity gradient, optional)
+
+Egeland & Gravdahl, *Modeling and Simulation for Automatic Control*, 2002,
+sec. 7.3 (Newton-Euler equations about the center of mass); gravity-gradient
+torque: Hughes, *Spacecraft Attitude Dynamics*, 1986, sec. 8.1, eq. 8.1.11.
+The point-mass orbit does not feel the attitude (the gravity-gradient force on
+a 0.5 m body is ~1e-13 of the central force), so translation and rotation are
+integrated as two sub-problems that share only the torque's dependence on r.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import inertia
+from .integrators import LieDP45, kepler_flow
+from .so3 import cross, quat_to_rot
+
+SCHEME_SPLIT = 0     # exact Kepler flow for the orbit + DP5(4)-RKMK for the attitude
+SCHEME_COUPLED = 1   # one DP5(4)-RKMK on all 18 states (the general, plain scheme)
+
+
+@dataclass
+class SatelliteParams:
+    m: float = 0.125                   # kg, unit density x (0.5 m)^3
+    l: float = 0.5                     # m, cube edge
+    m0: float = 0.0                    # kg, corner point mass
+    corner: tuple = (1, 1, 1)          # signs: m0 sits at (l/2) corner in the cube frame
+    J_body: np.ndarray | None = None   # cube's own inertia about its center; None: (1/6) m l^2 I
+    G: float = 6.674e-11
+    M_earth: float = 5.972e24
+    R_earth: float = 6356e3
+    gravity_gradient: bool = False
+
+    @property
+    def mu(self) -> float:
+        return self.G * self.M_earth
+
+
+def mass_properties(p: SatelliteParams) -> inertia.MassProperties:
+    """Composite of the cube and the corner mass, in the cube frame with origin at the cube center.
+
+    Returns total mass, the center-of-mass offset ``r_com`` from the cube center
+    and ``J_c``, the inertia about the composite center of mass.
+    """
+    J_cube = inertia.solid_cube(p.m, p.l) if p.J_body is None else np.asarray(p.J_body, dtype=float)
+    corner = 0.5 * p.l * np.asarray(p.corner, dtype=float)
+    parts = [(p.m, np.zeros(3), J_cube)]
+    if p.m0 > 0.0:
+        parts.append((p.m0, corner, np.zeros((3, 3))))
+    return inertia.composite(parts)
+
+
+def circular_orbit_velocity(r0, mu: float) -> np.ndarray:
+    """Velocity of the circular orbit through ``r0`` in the plane spanned by r0 and e_z x r0.
+
+    Speed sqrt(mu/|r0|) along the local east (-sin a, cos a, 0) where a is the
+    azimuth of r0; for r0 on the z axis east is taken as e_y.
+    """
+    r0 = np.asarray(r0, dtype=float)
+    east = np.array([-r0[1], r0[0], 0.0])
+    n = float(np.linalg.norm(east))
+    east = np.array([0.0, 1.0, 0.0]) if n == 0.0 else east / n
+    return math.sqrt(mu / float(np.linalg.norm(r0))) * east
+
+
+@dataclass
+class SatelliteState:
+    t: float
+    r: np.ndarray
+    v: np.ndarray
+    q: np.ndarray          # scalar-first unit quaternion of R_ib
+    omega: np.ndarray      # body angular velocity, rad/s
+    impacted: bool = False
+    t_impact: float = 0.0
+
+
+@dataclass
+class SatelliteOutputs:
+    """Derived quantities, all from one state."""
+    R: np.ndarray
+    r_center: np.ndarray
+    T_rot: float
+    E: float
+    L: np.ndarray
+    L_spin: np.ndarray
+
+
+class SatelliteDynamics:
+    """Integrates the satellite from an initial state, to a tolerance, through any time grid."""
+
+    def __init__(self, p: SatelliteParams, t0: float, r0, v0, q0, omega0,
+                 tol: float = 1e-10, scheme: int = SCHEME_SPLIT):
+        self.p = p
+        self.mp = mass_properties(p)
+        self.J = self.mp.J
+        self.J_inv = np.linalg.inv(self.J)
+        self.mu = p.mu
+        self.tol = tol
+        self.scheme = scheme
+        # an isotropic body feels no gravity-gradient torque; skipping it makes that exactly 0
+        self.isotropic = bool(np.all(self.J == self.J[0, 0] * np.eye(3)))
+        self.F_ext = np.zeros(3)
+        self.tau_ext = np.zeros(3)
+        self.impacted = False
+        self.t_impact = 0.0
+        self.t = float(t0)
+        # orbit epoch for the exact flow: r(t) = kepler(r_ep, v_ep, t - t_ep)
+        self._epoch = (self.t, np.array(r0, dtype=float), np.array(v0, dtype=float))
+        self.r, self.v = self._epoch[1].copy(), self._epoch[2].copy()
+        w0 = np.array(omega0, dtype=float)
+        self._rot = LieDP45(self._rhs_rot, lambda x: x, self._scale_rot, tol, t0, w0, q0)
+        self._all = None   # coupled integrator, created when needed
+
+    # --- right-hand sides -------------------------------------------------------------------
+    def gravity_gradient_torque(self, r, R) -> np.ndarray:
+        if not self.p.gravity_gradient or self.isotropic:
+            return np.zeros(3)
+        rb = R.T @ r
+        rn2 = float(r @ r)
+        return 3.0 * self.mu / (rn2 * rn2 * math.sqrt(rn2)) * cross(rb, self.J @ rb)
+
+    def _omega_dot(self, w, tau):
+        return self.J_inv @ (tau - cross(w, self.J @ w))
+
+    def _rhs_rot(self, t, w, R):
+        tau = self.tau_ext
+        if self.p.gravity_gradient and not self.isotropic:
+            tau = tau + self.gravity_gradient_torque(self.orbit_at(t)[0], R)
+        return self._omega_dot(w, tau)
+
+    def _rhs_all(self, t, x, R):
+        r, v, w = x[0:3], x[3:6], x[6:9]
+        rn = math.sqrt(float(r @ r))
+        a = -self.mu / (rn * rn * rn) * r + self.F_ext / self.mp.m
+        tau = self.tau_ext + self.gravity_gradient_torque(r, R)
+        return np.concatenate((v, a, self._omega_dot(w, tau)))
+
+    def _scale_rot(self, w_old, w_new):
+        # rad/s: relative to the spin, with a floor so a body at rest is not over-resolved
+        s = max(float(np.max(np.abs(w_old))), float(np.max(np.abs(w_new))), 1e-3)
+        return np.full(3, s)
+
+    def _scale_all(self, x_old, x_new):
+        rn = math.sqrt(float(x_old[:3] @ x_old[:3]))
+        vs = max(math.sqrt(float(x_old[3:6] @ x_old[3:6])), math.sqrt(self.mu / rn))
+        return np.concatenate((np.full(3, rn), np.full(3, vs), self._scale_rot(x_old[6:9], x_new[6:9])))
+
+    # --- orbit ------------------------------------------------------------------------------
+    def orbit_at(self, t):
+        t_ep, r_ep, v_ep = self._epoch
+        return kepler_flow(r_ep, v_ep, self.mu, t - t_ep)
+
+    def _orbit_period(self):
+        r, v = self.r, self.v
+        alpha = 2.0 / float(np.linalg.norm(r)) - float(v @ v) / self.mu
+        return 2.0 * math.pi / (math.sqrt(self.mu) * alpha ** 1.5) if alpha > 0.0 else math.inf
+
+    def _first_impact(self, t_a, t_b):
+        """Earliest time in (t_a, t_b] at which |r| = R_earth on the Kepler arc, or None."""
+        Re = self.p.R_earth
+        period = self._orbit_period()
+        chunk = period / 8.0 if math.isfinite(period) else (t_b - t_a)
+        t0 = t_a
+        while t0 < t_b:
+            t1 = min(t_b, t0 + chunk)
+            r0, v0 = self.orbit_at(t0)
+            r1, v1 = self.orbit_at(t1)
+            t_hit_hi = None
+            if np.linalg.norm(r1) <= Re:
+                t_hit_hi = t1
+            elif r0 @ v0 < 0.0 < r1 @ v1:
+                # periapsis inside the chunk: a grazing pass may dip below and come back
+                lo, hi = t0, t1
+                for _ in range(200):
+                    mid = 0.5 * (lo + hi)
+                    rm, vm = self.orbit_at(mid)
+                    lo, hi = (mid, hi) if rm @ vm < 0.0 else (lo, mid)
+                    if hi - lo <= 1e-9 * max(1.0, abs(hi)):
+                        break
+                if np.linalg.norm(self.orbit_at(hi)[0]) <= Re:
+                    t_hit_hi = hi
+            if t_hit_hi is not None:
+                lo, hi = t0, t_hit_hi
+                for _ in range(200):   # bisection: |r| - Re > 0 at lo, <= 0 at hi
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if np.linalg.norm(self.orbit_at(mid)[0]) > Re else (lo, mid)
+                    if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+                        break
+                return hi
+            t0 = t1
+        return None
+
+    # --- stepping ---------------------------------------------------------------------------
+    def set_loads(self, F_ext, tau_ext):
+        F_ext = np.asarray(F_ext, dtype=float)
+        tau_ext = np.asarray(tau_ext, dtype=float)
+        if not (np.array_equal(F_ext, self.F_ext) and np.array_equal(tau_ext, self.tau_ext)):
+            self.F_ext, self.tau_ext = F_ext.copy(), tau_ext.copy()
+            self._rot.invalidate()
+            if self._all is not None:
+                self._all.invalidate()
+
+    def _h_hint(self):
+        w = float(np.linalg.norm(self._rot.x))
+        return 0.05 / max(w, 1e-3)
+
+    def advance(self, t_end: float) -> bool:
+        """Advance to ``t_end``; False if the satellite hit the Earth first (state frozen there)."""
+        if self.impacted or t_end <= self.t:
+            return not self.impacted
+        use_coupled = self.scheme == SCHEME_COUPLED or np.any(self.F_ext != 0.0)
+        if use_coupled:
+            return self._advance_coupled(t_end)
+        t_hit = self._first_impact(self.t, t_end)
+        t_stop = t_end if t_hit is None else t_hit
+        self._rot.advance(t_stop, self._h_hint())
+        self.r, self.v = self.orbit_at(t_stop)
+        self.t = t_stop
+        if t_hit is not None:
+            self._mark_impact(t_hit)
+        return t_hit is None
+
+    def _advance_coupled(self, t_end):
+        rot = self._rot
+        if self._all is None or self._all.t != self.t:
+            self._all = LieDP45(self._rhs_all, lambda x: x[6:9], self._scale_all, self.tol,
+                                self.t, np.concatenate((self.r, self.v, rot.x)), rot.q)
+            self._all.h = rot.h
+        Re = self.p.R_earth
+        ok = self._all.advance(t_end, self._h_hint(),
+                               event=lambda t, x, q: math.sqrt(float(x[:3] @ x[:3])) - Re)
+        x = self._all.x
+        self.t = self._all.t
+        self.r, self.v = x[0:3].copy(), x[3:6].copy()
+        # hand the attitude back so both schemes continue from one state
+        rot.t, rot.x, rot.q, rot.h = self.t, x[6:9].copy(), self._all.q.copy(), self._all.h
+        rot.invalidate()
+        self._epoch = (self.t, self.r.copy(), self.v.copy())
+        if not ok:
+            self._mark_impact(self.t)
+        return ok
+
+    def _mark_impact(self, t):
+        self.impacted = True
+        self.t_impact = t
+
+    # --- outputs ----------------------------------------------------------------------------
+    @property
+    def q(self):
+        return self._rot.q
+
+    @property
+    def omega(self):
+        return self._rot.x
+
+    def outputs(self) -> SatelliteOutputs:
+        R = quat_to_rot(self.q)
+        w = self.omega
+        h_body = self.J @ w
+        T_rot = 0.5 * float(w @ h_body)
+        m = self.mp.m
+        E = 0.5 * m * float(self.v @ self.v) - self.mu * m / float(np.linalg.norm(self.r)) + T_rot
+        L_spin = R @ h_body
+        L = m * cross(self.r, self.v) + L_spin
+        return SatelliteOutputs(R, self.r - R @ self.mp.com, T_rot, E, L, L_spin)

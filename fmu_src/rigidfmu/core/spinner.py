@@ -1,0 +1,136 @@
+"""Heavy symmetric top: a disk on a massless rod, free (spherical) joint at a fixed pivot.
+
+Body frame at the pivot, third axis along the rod towards the disk center,
+which sits at ``r_g = L e3``. With the origin fixed only rotation is left
+(Egeland & Gravdahl 2002, sec. 7.3, Newton-Euler about a fixed point):
+
+    R' = R hat(omega)
+    J_o omega' = r_g x (R^T F) + tau_ext - omega x (J_o omega),   F = -m g e_z (z up)
+
+``J_o`` is the disk's inertia about its own center moved to the pivot with the
+parallel-axis theorem, ``J_o = J_c + m (L^2 I - r_g r_g^T) = J_c + m L^2 diag(1, 1, 0)``.
+
+Initial attitude from z-x-z Euler angles (psi, theta, phi = 0):
+``R = Rz(psi) Rx(theta)``, so the symmetry axis points to
+``(sin psi sin theta, -cos psi sin theta, cos theta)``; theta is the tilt from
+the upward vertical, psi the precession angle (Goldstein, 3rd ed., sec. 4.4 and 5.7).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import inertia
+from .integrators import LieDP45
+from .so3 import cross, quat_to_rot, rot_to_quat
+
+
+@dataclass
+class SpinnerParams:
+    m: float = 1.0               # kg
+    radius: float = 1.0          # m
+    L: float = 2.0               # m, pivot to disk center
+    g: float = 9.81              # m/s^2
+    J_body: np.ndarray | None = None   # disk inertia about its center; None: thin disk
+
+    @property
+    def J_c(self) -> np.ndarray:
+        return inertia.thin_disk(self.m, self.radius) if self.J_body is None else np.asarray(self.J_body, float)
+
+    @property
+    def J_o(self) -> np.ndarray:
+        return inertia.parallel_axis(self.J_c, self.m, [0.0, 0.0, self.L])
+
+
+def sleeping_top_threshold(I1: float, I3: float, m: float, g: float, L: float) -> float:
+    """Spin above which the upright top is stable: omega_3 > sqrt(4 I1 m g L) / I3.
+
+    (Goldstein, 3rd ed., eq. 5.80; I1 is the transverse moment about the pivot.)"""
+    return math.sqrt(4.0 * I1 * m * g * L) / I3
+
+
+def euler_zxz_to_rot(psi: float, theta: float, phi: float = 0.0) -> np.ndarray:
+    cps, sps = math.cos(psi), math.sin(psi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cph, sph = math.cos(phi), math.sin(phi)
+    Rz1 = np.array([[cps, -sps, 0.0], [sps, cps, 0.0], [0.0, 0.0, 1.0]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cth, -sth], [0.0, sth, cth]])
+    Rz2 = np.array([[cph, -sph, 0.0], [sph, cph, 0.0], [0.0, 0.0, 1.0]])
+    return Rz1 @ Rx @ Rz2
+
+
+def initial_body_rate(theta: float, omega3: float, thetadot: float, psidot: float) -> np.ndarray:
+    """Body angular velocity for Euler rates at phi = 0 with spin component omega_3 given.
+
+    omega_b = (thetadot, psidot sin theta, psidot cos theta + phidot) and the
+    third component is the spin itself, so phidot = omega_3 - psidot cos theta."""
+    return np.array([thetadot, psidot * math.sin(theta), omega3])
+
+
+def axis_angles(R) -> tuple[float, float]:
+    """(theta, psi) of the symmetry axis a = R e3: tilt from e_z and azimuth as in z-x-z Euler angles."""
+    ax, ay, az = R[0, 2], R[1, 2], R[2, 2]
+    theta = math.atan2(math.hypot(ax, ay), az)
+    psi = math.atan2(ax, -ay)
+    return theta, psi
+
+
+class SpinnerDynamics:
+    def __init__(self, p: SpinnerParams, t0: float, theta0: float, psi0: float, omega0: float,
+                 thetadot0: float = 0.0, psidot0: float = 0.0, tol: float = 1e-10):
+        self.p = p
+        self.J = p.J_o
+        self.J_inv = np.linalg.inv(self.J)
+        self.mgL = p.m * p.g * p.L
+        self.tau_ext = np.zeros(3)
+        R0 = euler_zxz_to_rot(psi0, theta0)
+        w0 = initial_body_rate(theta0, omega0, thetadot0, psidot0)
+        self._scale_floor = max(abs(omega0), math.sqrt(self.mgL / max(self.J[0, 0], 1e-300)), 1e-3)
+        self._rot = LieDP45(self._rhs, lambda x: x, self._scale, tol, t0, w0, rot_to_quat(R0))
+        self.psi = psi0            # continuous (unwrapped) precession angle
+        self.t = float(t0)
+
+    def _rhs(self, t, w, R):
+        # r_g x (R^T F) with r_g = L e3 and R^T F = -m g (third row of R)
+        gz = R[2]
+        tau = np.array([self.mgL * gz[1], -self.mgL * gz[0], 0.0]) + self.tau_ext
+        return self.J_inv @ (tau - cross(w, self.J @ w))
+
+    def _scale(self, w_old, w_new):
+        return np.full(3, self._scale_floor)
+
+    def set_torque(self, tau_ext):
+        tau_ext = np.asarray(tau_ext, dtype=float)
+        if not np.array_equal(tau_ext, self.tau_ext):
+            self.tau_ext = tau_ext.copy()
+            self._rot.invalidate()
+
+    def _unwrap_psi(self):
+        # called at every internal step: between two of them psi moves far less than pi
+        _, psi_wrapped = axis_angles(quat_to_rot(self._rot.q))
+        self.psi += math.remainder(psi_wrapped - self.psi, 2.0 * math.pi)
+
+    def advance(self, t_end: float):
+        self._rot.advance(t_end, 0.05 / self._scale_floor, on_step=self._unwrap_psi)
+        self._unwrap_psi()
+        self.t = self._rot.t
+
+    @property
+    def q(self):
+        return self._rot.q
+
+    @property
+    def omega(self):
+        return self._rot.x
+
+    def outputs(self):
+        R = quat_to_rot(self.q)
+        w = self.omega
+        h = self.J @ w
+        theta, _ = axis_angles(R)
+        p_disk = self.p.L * R[:, 2]
+        E = 0.5 * float(w @ h) + self.mgL * R[2, 2]
+        L_z = float(R[2] @ h)
+        return R, p_disk, theta, self.psi, E, L_z

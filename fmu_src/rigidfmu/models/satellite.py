@@ -1,0 +1,136 @@
+"""Satellite FMU: the Newton-Euler cube satellite with an optional corner mass.
+
+Thin adapter: the interface table below plus the four hooks of TableSlave;
+the equations are in ``rigidfmu.core.satellite``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+
+from ..core import inertia
+from ..core.satellite import (SCHEME_COUPLED, SCHEME_SPLIT, SatelliteDynamics, SatelliteParams,
+                              circular_orbit_velocity)
+from ..core.so3 import orthogonality_error, quat_normalize
+from ..fmi.slave import FmuError, TableSlave
+from ..fmi.table import Var
+
+_P = SatelliteParams()
+_AZ = _DEC = math.pi / 4                     # the seed's azimuth and declination
+_R0 = (_P.R_earth + 36000e3) * np.array([math.sin(_DEC) * math.cos(_AZ),
+                                         math.sin(_DEC) * math.sin(_AZ), math.cos(_DEC)])
+_V0 = circular_orbit_velocity(_R0, _P.mu)
+_J_CUBE = inertia.solid_cube(_P.m, _P.l)
+
+VARIABLES = (
+    Var("m", "parameter", "mass of the cube (unit density x (0.5 m)^3)", "kg", _P.m, min=0.0, min_open=True),
+    Var("l", "parameter", "edge length of the cube", "m", _P.l, min=0.0, min_open=True),
+    Var("m0", "parameter", "point mass on one corner of the cube (0.1 kg: the assignment's case 2)",
+        "kg", 0.0, min=0.0),
+    Var("corner", "parameter", "which corner carries m0: it sits at (l/2) corner in the cube frame",
+        None, (1, 1, 1), shape="vec3", type="Integer", min=-1, max=1, allowed=(-1, 1)),
+    Var("inertia_from_geometry", "parameter",
+        "true: the cube's inertia is (1/6) m l^2 I; false: use J_body", None, True, type="Boolean"),
+    Var("J_body", "parameter", "cube's own inertia tensor about its center, cube frame "
+        "(used when inertia_from_geometry = false)", "kg.m2",
+        (_J_CUBE[0, 0], _J_CUBE[1, 1], _J_CUBE[2, 2], 0.0, 0.0, 0.0), shape="sym3"),
+    Var("G", "parameter", "gravitational constant", "m3/(kg.s2)", _P.G, min=0.0, min_open=True),
+    Var("M_earth", "parameter", "mass of the Earth", "kg", _P.M_earth, min=0.0, min_open=True),
+    Var("R_earth", "parameter", "radius of the Earth: reaching it ends the flight", "m", _P.R_earth,
+        min=0.0, min_open=True),
+    Var("r0", "parameter", "initial position of the center of mass, inertial frame", "m",
+        tuple(_R0), shape="vec3"),
+    Var("v0", "parameter", "initial velocity of the center of mass, inertial frame "
+        "(start: the circular orbit through r0)", "m/s", tuple(_V0), shape="vec3"),
+    Var("q0", "parameter", "initial attitude R_ib as a scalar-first quaternion (w, x, y, z); "
+        "normalised on entry", "1", (1.0, 0.0, 0.0, 0.0), shape="vec4"),
+    Var("omega0", "parameter", "initial body angular velocity, body frame", "rad/s",
+        tuple(np.deg2rad([60.0, 80.0, 100.0])), shape="vec3"),
+    Var("gravity_gradient", "parameter", "include the gravity-gradient torque", None, False,
+        type="Boolean"),
+    Var("integrator", "parameter", "0: exact Kepler orbit + Lie-group DP5(4) attitude (default); "
+        "1: one Lie-group DP5(4) on all states", None, SCHEME_SPLIT, type="Integer",
+        min=SCHEME_SPLIT, max=SCHEME_COUPLED, allowed=(SCHEME_SPLIT, SCHEME_COUPLED)),
+    Var("F_ext", "input", "external force on the center of mass, inertial frame", "N", (0.0,) * 3,
+        shape="vec3"),
+    Var("tau_ext", "input", "external torque about the center of mass, body frame", "N.m", (0.0,) * 3,
+        shape="vec3"),
+    Var("m_total", "calculatedParameter", "total mass m + m0", "kg"),
+    Var("r_com", "calculatedParameter", "center of mass relative to the cube center, cube frame",
+        "m", shape="vec3"),
+    Var("J_c", "calculatedParameter", "inertia about the composite center of mass, cube frame",
+        "kg.m2", shape="mat3"),
+    Var("r", "output", "position of the center of mass, inertial frame", "m", shape="vec3"),
+    Var("v", "output", "velocity of the center of mass, inertial frame", "m/s", shape="vec3"),
+    Var("R", "output", "attitude R_ib (body -> inertial), row i column j", "1", shape="mat3"),
+    Var("q", "output", "attitude as a scalar-first unit quaternion (w, x, y, z), w >= 0", "1",
+        shape="vec4"),
+    Var("omega", "output", "body angular velocity, body frame", "rad/s", shape="vec3"),
+    Var("r_center", "output", "geometric center of the cube, inertial frame", "m", shape="vec3"),
+    Var("T_rot", "output", "rotational kinetic energy (1/2) omega . J_c omega", "J"),
+    Var("E", "output", "total mechanical energy: orbital kinetic + point-mass potential + T_rot", "J"),
+    Var("L", "output", "total angular momentum about the Earth's center, inertial frame", "N.m.s",
+        shape="vec3"),
+    Var("L_spin", "output", "spin angular momentum R J_c omega, inertial frame", "N.m.s", shape="vec3"),
+    Var("R_orth_err", "output", "||R^T R - I||_F, the distance of R from SO(3)", "1"),
+    Var("impacted", "output", "true once |r| reached R_earth; the state is frozen from then on",
+        None, type="Boolean"),
+    Var("t_impact", "output", "time at which |r| reached R_earth (0 while impacted is false)", "s"),
+)
+
+
+class Satellite(TableSlave):
+    description = ("Cube satellite orbiting the Earth: Newton-Euler equations about the center of "
+                   "mass, optional point mass on a corner (parallel-axis theorem)")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=30.0, step_size=0.1,
+                                           tolerance=TableSlave.DEFAULT_TOLERANCE)
+    VARIABLES = VARIABLES
+
+    def _params(self) -> SatelliteParams:
+        return SatelliteParams(
+            m=self.m, l=self.l, m0=self.m0, corner=tuple(int(c) for c in self.corner),
+            J_body=None if self.inertia_from_geometry else self.J_body.copy(),
+            G=self.G, M_earth=self.M_earth, R_earth=self.R_earth,
+            gravity_gradient=bool(self.gravity_gradient))
+
+    def validate(self):
+        if not self.inertia_from_geometry:
+            try:
+                inertia.check_inertia(self.J_body, "J_body")
+            except inertia.InertiaError as exc:
+                raise FmuError(f"{exc}; valid: a symmetric positive definite tensor whose principal "
+                               f"moments satisfy I1 + I2 >= I3") from None
+        r0n = float(np.linalg.norm(self.r0))
+        if not r0n > self.R_earth:
+            raise FmuError(f"r0 = {self.r0.tolist()} is invalid: |r0| = {r0n:.6g} m must be > "
+                           f"R_earth = {self.R_earth:.6g} m")
+        if not float(np.linalg.norm(self.q0)) > 0.0:
+            raise FmuError(f"q0 = {self.q0.tolist()} is invalid: valid range is a non-zero quaternion")
+
+    def start(self, t0, tol):
+        p = self._params()
+        self.dyn = SatelliteDynamics(p, t0, self.r0, self.v0, quat_normalize(self.q0), self.omega0,
+                                     tol=tol, scheme=int(self.integrator))
+        mp = self.dyn.mp
+        self.m_total, self.r_com, self.J_c = mp.m, mp.com.copy(), mp.J.copy()
+
+    def advance(self, t_end):
+        d = self.dyn
+        was_impacted = d.impacted
+        d.set_loads(self.F_ext, self.tau_ext)
+        d.advance(t_end)
+        if d.impacted and not was_impacted:
+            self.log_warning(f"the satellite hit the Earth (|r| = R_earth = {self.R_earth:.6g} m) at "
+                             f"t = {d.t_impact:.9g} s; the state is frozen from then on")
+
+    def update_outputs(self):
+        d = self.dyn
+        out = d.outputs()
+        self.r, self.v = d.r.copy(), d.v.copy()
+        self.R, self.q, self.omega = out.R, d.q.copy(), d.omega.copy()
+        self.r_center, self.T_rot, self.E = out.r_center, out.T_rot, out.E
+        self.L, self.L_spin = out.L, out.L_spin
+        self.R_orth_err = orthogonality_error(out.R)
+        self.impacted, self.t_impact = d.impacted, d.t_impact

@@ -1,0 +1,99 @@
+"""Spinner FMU: heavy symmetric top (disk on a massless rod, spherical joint at a fixed pivot).
+
+Thin adapter over ``rigidfmu.core.spinner``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+
+from ..core import inertia
+from ..core.so3 import orthogonality_error
+from ..core.spinner import SpinnerDynamics, SpinnerParams, sleeping_top_threshold
+from ..fmi.slave import FmuError, TableSlave
+from ..fmi.table import Var
+
+_P = SpinnerParams()
+_J_DISK = inertia.thin_disk(_P.m, _P.radius)
+
+VARIABLES = (
+    Var("m", "parameter", "mass of the disk", "kg", _P.m, min=0.0, min_open=True),
+    Var("radius", "parameter", "radius of the disk (zero thickness)", "m", _P.radius,
+        min=0.0, min_open=True),
+    Var("L", "parameter", "length of the massless rod, pivot to disk center", "m", _P.L,
+        min=0.0, min_open=True),
+    Var("g", "parameter", "gravitational acceleration (acts along -z)", "m/s2", _P.g, min=0.0),
+    Var("omega0", "parameter", "spin: the body-axis component omega_3 at t0 (it stays constant "
+        "without tau_ext)", "rad/s", math.pi),
+    Var("theta0", "parameter", "initial tilt of the symmetry axis from the upward vertical", "rad",
+        math.radians(30.0), min=0.0, max=math.pi),
+    Var("psi0", "parameter", "initial azimuth (precession angle) of the tilt", "rad", 0.0),
+    Var("thetadot0", "parameter", "initial nutation rate", "rad/s", 0.0),
+    Var("psidot0", "parameter", "initial precession rate", "rad/s", 0.0),
+    Var("inertia_from_geometry", "parameter",
+        "true: the disk's inertia is (m radius^2/4) diag(1, 1, 2); false: use J_body", None, True,
+        type="Boolean"),
+    Var("J_body", "parameter", "disk's inertia tensor about its center, body frame (used when "
+        "inertia_from_geometry = false)", "kg.m2",
+        (_J_DISK[0, 0], _J_DISK[1, 1], _J_DISK[2, 2], 0.0, 0.0, 0.0), shape="sym3"),
+    Var("tau_ext", "input", "external torque, body frame (e.g. a spin motor)", "N.m", (0.0,) * 3,
+        shape="vec3"),
+    Var("J_o", "calculatedParameter", "inertia about the pivot (parallel-axis theorem), body frame",
+        "kg.m2", shape="mat3"),
+    Var("omega_sleep", "calculatedParameter",
+        "sleeping-top threshold sqrt(4 I1 m g L) / I3: faster spins keep the upright top stable",
+        "rad/s"),
+    Var("R", "output", "attitude R_ib (body -> inertial), row i column j", "1", shape="mat3"),
+    Var("q", "output", "attitude as a scalar-first unit quaternion (w, x, y, z), w >= 0", "1",
+        shape="vec4"),
+    Var("omega", "output", "body angular velocity, body frame", "rad/s", shape="vec3"),
+    Var("p_disk", "output", "position of the disk center, pivot at the origin, inertial frame", "m",
+        shape="vec3"),
+    Var("theta", "output", "nutation angle: tilt of the symmetry axis from the upward vertical",
+        "rad"),
+    Var("psi", "output", "precession angle (continuous, not wrapped)", "rad"),
+    Var("E", "output", "total energy: kinetic + m g p_disk_z", "J"),
+    Var("L_z", "output", "vertical angular momentum about the pivot", "N.m.s"),
+    Var("R_orth_err", "output", "||R^T R - I||_F, the distance of R from SO(3)", "1"),
+)
+
+
+class Spinner(TableSlave):
+    description = ("Heavy symmetric top: a disk on a massless rod from a spherical joint at a "
+                   "fixed pivot, under gravity")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.01,
+                                           tolerance=TableSlave.DEFAULT_TOLERANCE)
+    VARIABLES = VARIABLES
+
+    def _params(self) -> SpinnerParams:
+        return SpinnerParams(m=self.m, radius=self.radius, L=self.L, g=self.g,
+                             J_body=None if self.inertia_from_geometry else self.J_body.copy())
+
+    def validate(self):
+        if not self.inertia_from_geometry:
+            try:
+                inertia.check_inertia(self.J_body, "J_body")
+            except inertia.InertiaError as exc:
+                raise FmuError(f"{exc}; valid: a symmetric positive definite tensor whose principal "
+                               f"moments satisfy I1 + I2 >= I3") from None
+
+    def start(self, t0, tol):
+        p = self._params()
+        self.dyn = SpinnerDynamics(p, t0, self.theta0, self.psi0, self.omega0,
+                                   self.thetadot0, self.psidot0, tol=tol)
+        J = self.dyn.J
+        self.J_o = J.copy()
+        I1 = 0.5 * (J[0, 0] + J[1, 1])
+        self.omega_sleep = sleeping_top_threshold(I1, J[2, 2], p.m, p.g, p.L)
+
+    def advance(self, t_end):
+        self.dyn.set_torque(self.tau_ext)
+        self.dyn.advance(t_end)
+
+    def update_outputs(self):
+        R, p_disk, theta, psi, E, L_z = self.dyn.outputs()
+        self.R, self.q, self.omega = R, self.dyn.q.copy(), self.dyn.omega.copy()
+        self.p_disk, self.theta, self.psi, self.E, self.L_z = p_disk, theta, psi, E, L_z
+        self.R_orth_err = orthogonality_error(R)
