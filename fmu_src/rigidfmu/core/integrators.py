@@ -39,6 +39,11 @@ _E = _B - np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200,
 
 _SAFETY, _GROW_MAX, _SHRINK_MAX = 0.9, 4.0, 0.2
 
+# Local errors add up over the thousands of steps of a run: each step is held to
+# this fraction of the user's tolerance so that the accumulated error of typical
+# runs (invariant drift over ~100 s of fast spin) stays at the tolerance itself.
+LOCAL_ERROR_FRACTION = 0.05
+
 
 class LieDP45:
     """Adaptive DP5(4)-RKMK integrator for a state ``(x, R)``, ``x`` in R^n, ``R`` in SO(3).
@@ -49,12 +54,13 @@ class LieDP45:
     omega(x) -> w           body angular velocity carried in ``x`` (R' = R hat(w))
     scale(x_old, x_new)     array of n positive numbers: the size of one unit of
                             each component; the attitude unit is 1 rad
-    rtol                    accepted local error in those units
+    tol                     the user's tolerance, in those units; each step is held
+                            to LOCAL_ERROR_FRACTION of it
     """
 
-    def __init__(self, rhs, omega, scale, rtol: float, t0: float, x0, q0, h_max: float = math.inf):
+    def __init__(self, rhs, omega, scale, tol: float, t0: float, x0, q0, h_max: float = math.inf):
         self.rhs, self.omega, self.scale = rhs, omega, scale
-        self.rtol = float(rtol)
+        self.rtol = float(tol) * LOCAL_ERROR_FRACTION
         self.h_max = h_max
         self.t = float(t0)
         self.x = np.array(x0, dtype=float)

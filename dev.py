@@ -1,0 +1,54 @@
+#!/usr/bin/env python3
+"""One entry point for a fresh machine that has only python3.
+
+    python3 dev.py main    build the FMUs, run the scenarios, write results/report.md
+    python3 dev.py test    build the FMUs and run the whole test suite
+    python3 dev.py build   only build the FMUs into build/
+
+Each command creates the virtual environment ``.venv`` on first use and
+installs the project into it (again whenever pyproject.toml changes).
+Arguments after the command are passed on (to pytest, or to the scenarios).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+PYTHON = VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+STAMP = VENV / ".installed-pyproject"
+
+
+def ensure_venv() -> None:
+    wanted = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    if PYTHON.exists() and STAMP.exists() and STAMP.read_text() == wanted:
+        return
+    if not PYTHON.exists():
+        print(f"creating the virtual environment {VENV}", flush=True)
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    print("installing the project and its dependencies into .venv", flush=True)
+    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
+    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"], check=True)
+    STAMP.write_text(wanted)
+
+
+def main(argv: list[str]) -> int:
+    commands = {
+        "main": [str(ROOT / "scenarios" / "main.py")],
+        "test": ["-m", "pytest", str(ROOT / "tests")],
+        "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
+    }
+    if not argv or argv[0] not in commands:
+        print(__doc__)
+        return 2
+    ensure_venv()
+    return subprocess.run([str(PYTHON), *commands[argv[0]], *argv[1:]], cwd=ROOT).returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

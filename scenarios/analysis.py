@@ -1,0 +1,77 @@
+"""Measurements on sampled FMU output: extrema, periods, mean rates.
+
+Plain functions on arrays; they measure, they do not model. Used by the
+scenario scripts and by the tests that compare FMU output with closed forms.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def refined_extrema(t, y, kind: str = "max"):
+    """Times and values of the interior local extrema of a sampled smooth signal.
+
+    Each sample extremum is refined with the parabola through it and its two
+    neighbours: for a step h the error is O(h^3) in time and O(h^4) in value.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    s = 1.0 if kind == "max" else -1.0
+    ys = s * y
+    i = np.nonzero((ys[1:-1] > ys[:-2]) & (ys[1:-1] >= ys[2:]))[0] + 1
+    y0, y1, y2 = ys[i - 1], ys[i], ys[i + 1]
+    h = t[i + 1] - t[i]
+    denom = y0 - 2.0 * y1 + y2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(denom != 0.0, 0.5 * (y0 - y2) / denom, 0.0)
+    t_ext = t[i] + d * h
+    y_ext = y1 - 0.25 * (y0 - y2) * d
+    return t_ext, s * y_ext
+
+
+def zero_crossings(t, y, rising: bool = True):
+    """Times where a sampled signal crosses zero upwards (or downwards), by cubic interpolation
+    through the four samples around each crossing."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if rising:
+        i = np.nonzero((y[:-1] < 0.0) & (y[1:] >= 0.0))[0]
+    else:
+        i = np.nonzero((y[:-1] > 0.0) & (y[1:] <= 0.0))[0]
+    out = []
+    for k in i:
+        lo, hi = max(k - 1, 0), min(k + 3, len(t))
+        tt, yy = t[lo:hi], y[lo:hi]
+        c = np.polyfit(tt - t[k], yy, min(3, len(tt) - 1))
+        roots = np.roots(c)
+        roots = roots[np.isreal(roots)].real
+        roots = roots[(roots >= -1e-12) & (roots <= t[k + 1] - t[k] + 1e-12)]
+        out.append(t[k] + (roots[0] if len(roots) else -y[k] * (t[k + 1] - t[k]) / (y[k + 1] - y[k])))
+    return np.array(out)
+
+
+def interpolate(t, y, t_query):
+    """Cubic (4-point Lagrange) interpolation of a smooth sampled signal at t_query."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    out = []
+    for tq in np.atleast_1d(t_query):
+        k = int(np.clip(np.searchsorted(t, tq) - 2, 0, len(t) - 4))
+        tt, yy = t[k:k + 4], y[k:k + 4]
+        out.append(np.polyval(np.polyfit(tt - tq, yy, 3), 0.0))
+    return np.array(out)
+
+
+def nutation_summary(t, theta, psi):
+    """theta_min, theta_max, the nutation period and the mean precession rate over whole periods,
+    from the refined maxima of theta (the bottom of each nutation loop)."""
+    t_max, th_max = refined_extrema(t, theta, "max")
+    _, th_min = refined_extrema(t, theta, "min")
+    if len(t_max) < 2:
+        raise ValueError("need at least two nutation maxima; simulate longer")
+    period = float(np.mean(np.diff(t_max)))
+    psi_at = interpolate(t, psi, [t_max[0], t_max[-1]])
+    rate = float((psi_at[1] - psi_at[0]) / (t_max[-1] - t_max[0]))
+    theta_min = float(np.min(th_min)) if len(th_min) else float(np.min(theta))
+    return dict(theta_min=min(theta_min, float(np.min(theta))), theta_max=float(np.max(th_max)),
+                nutation_period=period, mean_precession_rate=rate, t_max=t_max)

@@ -1,0 +1,32 @@
+"""Shared fixtures: the FMUs are built once per test session from the current sources."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scenarios"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+@pytest.fixture(scope="session")
+def build_dir() -> Path:
+    # build in a separate process: pythonfmu's builder imports the model modules, and a
+    # process that has imported them would keep running those copies
+    dest = ROOT / "build"
+    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)],
+                   check=True)
+    return dest
+
+
+@pytest.fixture(scope="session")
+def satellite_fmu(build_dir) -> Path:
+    return build_dir / "Satellite.fmu"
+
+
+@pytest.fixture(scope="session")
+def spinner_fmu(build_dir) -> Path:
+    return build_dir / "Spinner.fmu"
