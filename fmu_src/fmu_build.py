@@ -73,6 +73,28 @@ def build_fmu(name: str, dest: Path = DEFAULT_DEST) -> Path:
     return Path(fmu)
 
 
+README = HERE.parent / "README.md"
+
+
+def model_class(name: str):
+    import importlib
+    return getattr(importlib.import_module(f"rigidfmu.{MODELS[name]}"), name)
+
+
+def readme_with_tables(text: str) -> str:
+    """README text with every ``<!-- variables:NAME -->`` block regenerated from the model's table."""
+    from rigidfmu.fmi.table import markdown_table
+
+    for name in MODELS:
+        begin, end = f"<!-- variables:{name} -->", f"<!-- /variables:{name} -->"
+        if begin in text and end in text:
+            head, rest = text.split(begin, 1)
+            _, tail = rest.split(end, 1)
+            table = markdown_table(model_class(name).VARIABLES)
+            text = f"{head}{begin}\n{table}\n{end}{tail}"
+    return text
+
+
 def build_all(dest: Path = DEFAULT_DEST, names=None) -> list[Path]:
     return [build_fmu(name, dest) for name in (names or MODELS)]
 
@@ -82,7 +104,13 @@ def main(argv=None) -> int:
     parser.add_argument("models", nargs="*", choices=[[], *MODELS], default=[],
                         help="models to build (default: all)")
     parser.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="output folder")
+    parser.add_argument("--readme", action="store_true",
+                        help="regenerate the variable tables in README.md instead of building")
     args = parser.parse_args(argv)
+    if args.readme:
+        README.write_text(readme_with_tables(README.read_text()))
+        print(f"updated the variable tables in {README}")
+        return 0
     for fmu in build_all(args.dest, args.models or None):
         print(f"built {fmu}")
     return 0

@@ -1545,14 +1545,15 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
     PyObject *r = (pt && ph) ? call_method(c, N.do_step, pt, ph) : NULL;
     Py_XDECREF(pt);
     Py_XDECREF(ph);
-    int completed = 0;
+    int truth = 0;
     if (r) {
-        completed = PyObject_IsTrue(r);
+        truth = PyObject_IsTrue(r);
         Py_DECREF(r);
     }
-    st = py_finish(c, "fmi2DoStep", r == NULL || completed < 0);
+    st = py_finish(c, "fmi2DoStep", r == NULL || truth < 0);
     PyGILState_Release(g);
-    if (st <= fmi2Warning && !completed) {
+    /* A model that raised with fmi_status <= warning completed the step. */
+    if (r && truth == 0) {
         inst_log(c, fmi2Discard, "fmi2DoStep: do_step(%g, %g) returned a false value: step discarded",
                  t, h);
         st = fmi2Discard;

@@ -38,6 +38,9 @@ _B = _A[6].copy()
 _E = _B - np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
 
 _SAFETY, _GROW_MAX, _SHRINK_MAX = 0.9, 4.0, 0.2
+# rotation per step, rad: dexp^{-1} is singular at |u| = 2 pi, and where the error estimate
+# vanishes (uniform spin) nothing else would bound the step
+_MAX_ANGLE = 1.0
 
 # Local errors add up over the thousands of steps of a run: each step is held to
 # this fraction of the user's tolerance so that the accumulated error of typical
@@ -122,7 +125,9 @@ class LieDP45:
             self.h = min(h_hint, self.h_max)
         while self.t < t_end:
             remaining = t_end - self.t
-            h = min(self.h, self.h_max)
+            w = self.omega(self.x)
+            rate = math.sqrt(float(w @ w))
+            h = min(self.h, self.h_max, _MAX_ANGLE / rate if rate > 0.0 else math.inf)
             clipped = h >= remaining * (1.0 - 1e-9)
             if clipped:
                 h = remaining           # land exactly on t_end, never leave a sliver

@@ -24,10 +24,16 @@ import numpy as np
 
 from . import inertia
 from .integrators import LieDP45, kepler_flow
-from .so3 import cross, quat_to_rot
+from .so3 import cross, quat_to_rot, rot_to_quat
+from .theory import AxisymmetricFreeBody
 
-SCHEME_SPLIT = 0     # exact Kepler flow for the orbit + DP5(4)-RKMK for the attitude
+SCHEME_SPLIT = 0     # exact flows where they exist (Kepler orbit, torque-free axisymmetric
+                     # attitude), DP5(4)-RKMK for the attitude otherwise
 SCHEME_COUPLED = 1   # one DP5(4)-RKMK on all 18 states (the general, plain scheme)
+
+# two principal moments closer than this (relative) make the body axisymmetric for the exact
+# flow; the neglected asymmetry then changes the attitude by < 1e-9 rad over a day at 3 rad/s
+_AXISYMMETRY_RTOL = 1e-14
 
 
 @dataclass
@@ -75,17 +81,6 @@ def circular_orbit_velocity(r0, mu: float) -> np.ndarray:
 
 
 @dataclass
-class SatelliteState:
-    t: float
-    r: np.ndarray
-    v: np.ndarray
-    q: np.ndarray          # scalar-first unit quaternion of R_ib
-    omega: np.ndarray      # body angular velocity, rad/s
-    impacted: bool = False
-    t_impact: float = 0.0
-
-
-@dataclass
 class SatelliteOutputs:
     """Derived quantities, all from one state."""
     R: np.ndarray
@@ -110,6 +105,9 @@ class SatelliteDynamics:
         self.scheme = scheme
         # an isotropic body feels no gravity-gradient torque; skipping it makes that exactly 0
         self.isotropic = bool(np.all(self.J == self.J[0, 0] * np.eye(3)))
+        I = inertia.principal_moments(self.J)
+        self.axisymmetric = bool(min(I[1] - I[0], I[2] - I[1]) <= _AXISYMMETRY_RTOL * I[2])
+        self._free = None  # (t_epoch, AxisymmetricFreeBody) while the exact attitude flow is in use
         self.F_ext = np.zeros(3)
         self.tau_ext = np.zeros(3)
         self.impacted = False
@@ -215,6 +213,23 @@ class SatelliteDynamics:
         w = float(np.linalg.norm(self._rot.x))
         return 0.05 / max(w, 1e-3)
 
+    def _torque_free(self) -> bool:
+        return not np.any(self.tau_ext != 0.0) and (self.isotropic or not self.p.gravity_gradient)
+
+    def _advance_rotation(self, t_stop):
+        """Attitude to t_stop: the exact torque-free flow of an axisymmetric body where it
+        applies (evaluated from its epoch, so nothing accumulates), the RKMK integrator otherwise."""
+        rot = self._rot
+        if self.scheme == SCHEME_SPLIT and self.axisymmetric and self._torque_free():
+            if self._free is None:
+                self._free = (rot.t, AxisymmetricFreeBody.from_inertia(self.J, rot.R, rot.x, 1e-12))
+            t_ep, body = self._free
+            rot.t, rot.x, rot.q = t_stop, body.omega(t_stop - t_ep), rot_to_quat(body.R(t_stop - t_ep))
+            rot.invalidate()
+        else:
+            self._free = None
+            rot.advance(t_stop, self._h_hint())
+
     def advance(self, t_end: float) -> bool:
         """Advance to ``t_end``; False if the satellite hit the Earth first (state frozen there)."""
         if self.impacted or t_end <= self.t:
@@ -224,7 +239,7 @@ class SatelliteDynamics:
             return self._advance_coupled(t_end)
         t_hit = self._first_impact(self.t, t_end)
         t_stop = t_end if t_hit is None else t_hit
-        self._rot.advance(t_stop, self._h_hint())
+        self._advance_rotation(t_stop)
         self.r, self.v = self.orbit_at(t_stop)
         self.t = t_stop
         if t_hit is not None:
@@ -246,6 +261,7 @@ class SatelliteDynamics:
         # hand the attitude back so both schemes continue from one state
         rot.t, rot.x, rot.q, rot.h = self.t, x[6:9].copy(), self._all.q.copy(), self._all.h
         rot.invalidate()
+        self._free = None
         self._epoch = (self.t, self.r.copy(), self.v.copy())
         if not ok:
             self._mark_impact(self.t)
