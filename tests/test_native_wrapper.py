@@ -161,6 +161,10 @@ def status(call, *args):
     except FMICallException as e:
         return e.status
 
+def step(s, t, h):
+    # FMU2Slave.doStep drops the return value; a warning must stay visible
+    return status(s.fmi2DoStep, s.component, t, h, 1)
+
 def run(s):
     s.setupExperiment(startTime=0.0)
     s.enterInitializationMode()
@@ -180,15 +184,15 @@ if scenario == "simulate":
 elif scenario == "sequence":
     s = slave()
     m = mark()
-    out["step_before_init"] = status(s.doStep, 0.0, 0.1)
+    out["step_before_init"] = step(s, 0.0, 0.1)
     out["get_before_init"] = status(s.getReal, [1])
     out["log_before_init"] = since(m)
     run(s)
-    out["steps"] = [status(s.doStep, 0.1 * i, 0.1) for i in range(10)]
+    out["steps"] = [step(s, 0.1 * i, 0.1) for i in range(10)]
     out["y"] = s.getReal([1])[0]
     out["terminate"] = status(s.terminate)
     m = mark()
-    out["step_after_terminate"] = status(s.doStep, 1.0, 0.1)
+    out["step_after_terminate"] = step(s, 1.0, 0.1)
     out["log_after_terminate"] = since(m)
     out["reset"] = status(s.reset)
     run(s)
@@ -207,11 +211,11 @@ elif scenario == "rich":
     out["flag"] = s.getBoolean([FLAG])[0]
     s.setInteger([MODE], [6])
     m = mark()
-    out["step_logging"] = status(s.doStep, 0.0, 0.5)
+    out["step_logging"] = step(s, 0.0, 0.5)
     out["log_logging"] = since(m)
     s.setInteger([MODE], [3])
     m = mark()
-    out["step_warning"] = status(s.doStep, 0.5, 0.5)
+    out["step_warning"] = step(s, 0.5, 0.5)
     out["log_warning"] = since(m)
     s.setInteger([MODE], [0])
     state = s.getFMUstate()
@@ -232,7 +236,7 @@ elif scenario == "rich":
     s.setFMUstate(state2)
     s.freeFMUstate(state2)
     out["x_deserialized"] = s.getReal([X])[0]
-    out["step_after_restore"] = status(s.doStep, 1.0, 0.5)
+    out["step_after_restore"] = step(s, 1.0, 0.5)
     s.setDebugLogging(True, [])
     m = mark()
     out["reset"] = status(s.reset)
@@ -241,12 +245,12 @@ elif scenario == "rich":
     out["x_after_reset"] = s.getReal([X])[0]
     s.setInteger([MODE], [5])
     m = mark()
-    out["step_refused"] = status(s.doStep, 0.0, 0.25)
+    out["step_refused"] = step(s, 0.0, 0.25)
     out["log_refused"] = since(m)
     out["terminated_after_refused"] = s.getBooleanStatus(fmi2Terminated)
     out["last_time_after_refused"] = s.getRealStatus(fmi2LastSuccessfulTime)
     m = mark()
-    out["step_after_discard"] = status(s.doStep, 0.0, 0.25)
+    out["step_after_discard"] = step(s, 0.0, 0.25)
     out["log_after_discard"] = since(m)
     out["terminate_after_discard"] = status(s.terminate)
     s.freeInstance()
@@ -255,7 +259,7 @@ elif scenario == "rich":
     run(s)
     s.doStep(0.0, 0.5)
     s.setInteger([MODE], [4])
-    out["step_terminated"] = status(s.doStep, 0.5, 0.5)
+    out["step_terminated"] = step(s, 0.5, 0.5)
     out["terminated_flag"] = s.getBooleanStatus(fmi2Terminated)
     out["last_time_terminated"] = s.getRealStatus(fmi2LastSuccessfulTime)
     s.freeInstance()
@@ -264,10 +268,10 @@ elif scenario == "rich":
     run(s)
     s.setInteger([MODE], [1])
     m = mark()
-    out["step_fatal"] = status(s.doStep, 0.0, 0.5)
+    out["step_fatal"] = step(s, 0.0, 0.5)
     out["log_fatal"] = since(m)
     m = mark()
-    out["after_fatal"] = [status(s.getReal, [X]), status(s.doStep, 0.5, 0.5),
+    out["after_fatal"] = [status(s.getReal, [X]), step(s, 0.5, 0.5),
                           status(s.reset), status(s.terminate)]
     out["log_after_fatal"] = since(m)
     s.freeInstance()

@@ -132,6 +132,8 @@ class LagrangeTop:
         self.coeffs = np.array([be, -(al + a * a), 2.0 * a * b - be, al - b * b])
         roots = np.sort(np.roots(self.coeffs).real)
         self.u1, self.u2, self.u3 = (self._polish(r) for r in roots)
+        # the axis passing through a vertical makes +-1 a root; keep round-off from crossing it
+        self.u1, self.u2 = max(self.u1, -1.0), min(self.u2, 1.0)
         if self.thetadot0 == 0.0 and self.psidot0 == 0.0:
             # released at rest in theta: u0 is a root exactly, the top of the nutation
             self.u2 = u0
