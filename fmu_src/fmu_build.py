@@ -17,6 +17,9 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE / "native"))
+from build_native import compile_wrapper, install_into_fmu  # noqa: E402
+
 PACKAGE = HERE / "rigidfmu"
 DEFAULT_DEST = HERE.parent / "build"
 
@@ -68,9 +71,11 @@ def build_fmu(name: str, dest: Path = DEFAULT_DEST) -> Path:
         entry.write_text(ENTRY_TEMPLATE.format(name=name, package=package, module=module))
         requirements = tmp / "requirements.txt"
         requirements.write_text(REQUIREMENTS)
-        fmu = FmuBuilder.build_FMU(entry, dest=dest, project_files=[tmp / package, requirements],
-                                   needsExecutionTool=False)
-    return Path(fmu)
+        fmu = Path(FmuBuilder.build_FMU(entry, dest=dest, project_files=[tmp / package, requirements],
+                                        needsExecutionTool=False))
+        # our own FMI 2.0 layer replaces pythonfmu's linux64 binary (see native/rigidfmu_fmi2.c)
+        install_into_fmu(fmu, name, compile_wrapper(tmp / "native"))
+    return fmu
 
 
 README = HERE.parent / "README.md"

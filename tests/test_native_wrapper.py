@@ -284,6 +284,29 @@ elif scenario == "instantiate_fails":
         out["instantiated"] = False
     out["log"] = LOG
 
+elif scenario == "threads":
+    import threading
+    results = {}
+
+    def work(j):
+        s = slave(f"thread{j}")
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.setReal([0], [float(j)])
+        s.exitInitializationMode()
+        for i in range(2000):
+            s.doStep(i * 5e-4, 5e-4)
+        results[j] = s.getReal([1])[0]
+        s.terminate()
+        s.freeInstance()
+
+    threads = [threading.Thread(target=work, args=(j,)) for j in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    out = {str(j): y for j, y in sorted(results.items())}
+
 elif scenario == "bench":
     n = int(sys.argv[3])
     s = slave()
@@ -545,6 +568,52 @@ def test_instantiate_failure_is_logged_without_debug_logging(nw_fmus, nw_runner)
     assert "ModuleNotFoundError: No module named 'definitely_missing_module'" in errors[0][2]
 
 
+def test_instances_in_parallel_python_threads(nw_fmus, nw_runner):
+    r = _fmpy(nw_runner, nw_fmus["toy"], "threads")
+    assert r == pytest.approx({"0": 0.0, "1": 1.0, "2": 2.0, "3": 3.0}, abs=1e-9)
+
+
+def _with_module_suffix(src: Path, dest: Path, extra: str) -> Path:
+    """Copy of an FMU whose model module has `extra` appended (the builder
+    itself refuses modules with ambiguous classes, the wrapper must cope)."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if info.filename == "resources/toy.py":
+                data += textwrap.dedent(extra).encode()
+            zout.writestr(info, data)
+    return dest
+
+
+DOUBLER = """
+class Doubler(Toy):
+    def do_step(self, t, h):
+        self.y += 2 * self.k * h
+        return True
+"""
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (DOUBLER, 2.0),                              # most derived class wins, like the builder
+    (DOUBLER + "slave_class = 'Toy'\n", 1.0),    # explicit choice
+])
+def test_model_class_selection(nw_dir, nw_fmus, nw_runner, extra, expected):
+    fmu = _with_module_suffix(nw_fmus["toy"], nw_dir / f"select_{expected}.fmu", extra)
+    assert _fmpy(nw_runner, fmu, "simulate")["y"][-1] == pytest.approx(expected, abs=1e-12)
+
+
+def test_ambiguous_model_class_is_reported(nw_dir, nw_fmus, nw_runner):
+    extra = """
+    class Other(Fmi2Slave):
+        def do_step(self, t, h):
+            return True
+    """
+    fmu = _with_module_suffix(nw_fmus["toy"], nw_dir / "ambiguous.fmu", extra)
+    r = _fmpy(nw_runner, fmu, "instantiate_fails")
+    assert r["instantiated"] is False
+    assert any(l[0] == 3 and "equally derived Fmi2Slave classes" in l[2] for l in r["log"])
+
+
 # --------------------------------------------------------------------------- C host
 
 
@@ -557,7 +626,8 @@ def test_c_host_loop_and_clean_exit(nw_c_host):
         assert proc.returncode == 0, f"run {run}: rc={proc.returncode}\n{proc.stderr[-2000:]}"
         assert "loop ok 100" in proc.stdout
     # hosts that unload the FMU before exiting, and hosts with worker threads
-    for extra, mode in (({"FMU_HOST_DLCLOSE": "1"}, ["loop", "10"]), ({}, ["threads", "20"])):
+    for extra, mode in (({"FMU_HOST_DLCLOSE": "1"}, ["loop", "10"]), ({}, ["threads", "20"]),
+                        ({}, ["cross", "1000"])):
         proc = _run(args + mode, env=dict(env, **extra), timeout=120)
         assert proc.returncode == 0, proc.stderr[-2000:]
 
@@ -577,37 +647,36 @@ def test_c_host_call_sequence_and_arguments(nw_c_host):
 # --------------------------------------------------------------------------- performance
 
 
-def _figure(fn):
-    try:
-        return f"{fn():7.2f} us"
-    except Exception as e:  # the stock binary may crash; that is a figure too
-        return f"failed ({type(e).__name__}: {str(e)[:60]})"
-
-
 @needs_gcc
 def test_performance_figures(nw_c_host, nw_fmus, nw_runner, capsys):
     """Prints us per fmi2DoStep + fmi2GetReal pair. Timing is not asserted."""
     targets, env = nw_c_host
 
-    def c_host(key, n="200000"):
-        def fn():
-            proc = _run(targets[key] + ["bench", n], env=env, timeout=300)
-            m = re.search(r"us_per_call=([\d.]+)", proc.stdout)
-            if not m:
-                raise RuntimeError(f"rc={proc.returncode} {proc.stderr[-200:]}")
-            return float(m.group(1))
-        return fn
+    def c_host(key, mode, n):
+        proc = _run(targets[key] + [mode, str(n)], env=env, timeout=300)
+        m = re.search(r"us_per_call=([\d.]+)", proc.stdout)
+        if not m:
+            raise RuntimeError(f"rc={proc.returncode} {proc.stderr[-200:]}")
+        return float(m.group(1))
 
-    def via_fmpy(key, n="50000"):
-        return lambda: _fmpy(nw_runner, nw_fmus[key], "bench", n)["us_per_call"]
+    def via_fmpy(key, n):
+        return _fmpy(nw_runner, nw_fmus[key], "bench", str(n))["us_per_call"]
 
     rows = [
-        ("C host, ours ", c_host("toy")),
-        ("C host, stock", c_host("toy_stock", "20000")),
-        ("fmpy,   ours ", via_fmpy("toy")),
-        ("fmpy,   stock", via_fmpy("toy_stock")),
+        ("C host                        ", lambda k: c_host(k, "bench", 200000 if k == "toy" else 20000)),
+        ("C host, steps on other thread ", lambda k: c_host(k, "cross", 20000)),
+        ("fmpy                          ", lambda k: via_fmpy(k, 50000)),
     ]
-    lines = [f"  {label}: {_figure(fn)}" for label, fn in rows]
+    figures, lines = {}, []
+    for label, measure in rows:
+        cells = []
+        for key in ("toy", "toy_stock"):
+            try:
+                figures[label, key] = measure(key)
+                cells.append(f"{figures[label, key]:8.2f}")
+            except Exception as e:  # the stock binary may crash: report, do not fail
+                cells.append(f"failed ({type(e).__name__})")
+        lines.append(f"  {label} {cells[0]:>10} {cells[1]:>10}")
     with capsys.disabled():
-        print("\nnative wrapper, us per doStep+getReal:\n" + "\n".join(lines))
-    assert not lines[0].strip().endswith(")"), lines[0]  # ours must at least run
+        print("\nus per fmi2DoStep+fmi2GetReal          ours      stock\n" + "\n".join(lines))
+    assert all((label, "toy") in figures for label, _ in rows), "our wrapper must run every benchmark"

@@ -90,9 +90,12 @@ def test_corner_mass_properties_by_hand(satellite_fmu):
     assert abs(abs(vecs[:, 0] @ np.ones(3)) / math.sqrt(3) - 1.0) < 1e-12
 
 
-@pytest.mark.parametrize("m, corner", [(0.125, (1, 1, 1)), (0.125, (-1, 1, -1)), (0.3, (1, -1, -1))])
-def test_corner_mass_matches_torque_free_axisymmetric_solution(satellite_fmu, m, corner):
-    start = {"m0": 0.1, "m": m, **{f"corner[{i + 1}]": c for i, c in enumerate(corner)}}
+@pytest.mark.parametrize("m, corner, integrator", [
+    (0.125, (1, 1, 1), 0), (0.125, (1, 1, 1), 1), (0.125, (-1, 1, -1), 0), (0.3, (1, -1, -1), 1)])
+def test_corner_mass_matches_torque_free_axisymmetric_solution(satellite_fmu, m, corner, integrator):
+    # integrator 0 evaluates the exact flow, 1 integrates Euler's equations with the Lie-group RK
+    start = {"m0": 0.1, "m": m, "integrator": integrator,
+             **{f"corner[{i + 1}]": c for i, c in enumerate(corner)}}
     res = simulate(satellite_fmu, 20.0, 0.25, start=start)
     J = mat(res, "J_c")[0]
     body = AxisymmetricFreeBody.from_inertia(J, np.eye(3), OMEGA0)

@@ -8,8 +8,10 @@
  *     bad parameter with fmi2Error,
  *   - forwards no log message unless loggingOn=true, so `fmpy simulate` users
  *     never see why the model refused,
- *   - aborts at process exit in C hosts (its library destructor finalises Python),
- *   - creates a fresh Python thread state on every call (~11 us per call).
+ *   - has been seen to abort at process exit in C hosts (its library destructor
+ *     finalises Python),
+ *   - creates a fresh Python thread state on every call from a C host
+ *     (~8-10 us per call).
  *
  * Design rules that follow from that:
  *   - Python symbols come from the host process (we do not link libpython); a C
@@ -104,8 +106,9 @@ static int lifecycle_index(FsmState s)
 #define FMUSTATE_MAGIC 0x52465354u /* "RFST" */
 
 typedef struct {
-    /* Two pointers first: free() reuses the first 16 bytes of a block, the
-     * magic behind them survives a free and lets a double free be ignored. */
+    /* Two pointers first: free() scribbles on the first 16 bytes of a block.
+     * fmi2FreeInstance zeroes the magic behind them, so a second free of the
+     * same (not yet reused) block sees no magic and is ignored. */
     char *name;
     char *resources_dir;
     unsigned magic;
@@ -344,9 +347,9 @@ static char *traceback_text(PyObject *exc)
 /* Takes the pending exception and returns its log text (malloc'd).
  *   where:     FMI function named in the location suffix, or NULL
  *   with_type: always prefix "Type: " (otherwise only when fmi_status is absent)
- *   with_tb:   append the full traceback (debug logging)
+ *   trace:     if not NULL, receives the formatted traceback (malloc'd or NULL)
  * *status receives fmi_status, or fmi2Fatal when the exception has none. */
-static char *take_exception(const char *where, int with_type, int with_tb, fmi2Status *status)
+static char *take_exception(const char *where, int with_type, char **trace, fmi2Status *status)
 {
     PyObject *type, *value, *tb;
     PyErr_Fetch(&type, &value, &tb);
@@ -382,17 +385,7 @@ static char *take_exception(const char *where, int with_type, int with_tb, fmi2S
         free(loc);
         free(ctx);
     }
-    if (with_tb && value && msg) {
-        char *trace = traceback_text(value);
-        if (trace) {
-            char *both = format("%s\n%s", msg, trace);
-            if (both) {
-                free(msg);
-                msg = both;
-            }
-            free(trace);
-        }
-    }
+    if (trace) *trace = value ? traceback_text(value) : NULL;
     Py_XDECREF(tname);
     Py_XDECREF(str);
     Py_XDECREF(type);
@@ -452,9 +445,8 @@ static void drain_log_queue(Instance *c)
      * may call back into this instance. */
     PyObject *items = PySequence_List(q);
     if (items) {
-        int cleared = PyList_Check(q) ? PyList_SetSlice(q, 0, PY_SSIZE_T_MAX, NULL)
-                                      : (Py_XDECREF(PyObject_CallMethod(q, "clear", NULL)), 0);
-        (void)cleared;
+        if (PyList_Check(q)) PyList_SetSlice(q, 0, PY_SSIZE_T_MAX, NULL);
+        else Py_XDECREF(PyObject_CallMethod(q, "clear", NULL));
         PyErr_Clear();
         for (Py_ssize_t i = 0; i < PyList_GET_SIZE(items); i++)
             forward_log_item(c, PyList_GET_ITEM(items, i));
@@ -464,17 +456,26 @@ static void drain_log_queue(Instance *c)
     Py_DECREF(q);
 }
 
+/* The traceback is debug information: a separate OK message, sent only with
+ * debug logging on, so the status message itself reads the same either way. */
+static void emit_trace(const Instance *c, char *trace)
+{
+    if (trace && c->logging_on) emit(&c->cb, c->name, fmi2OK, "logAll", trace);
+    free(trace);
+}
+
 /* Common tail of every Python call: map a failure to its status, forward the
  * model's queued messages, then the exception text (which happened last). */
 static fmi2Status py_finish(Instance *c, const char *fn, int failed)
 {
     fmi2Status st = fmi2OK;
-    char *msg = NULL;
-    if (failed) msg = take_exception(fn, 0, c->logging_on, &st);
+    char *msg = NULL, *trace = NULL;
+    if (failed) msg = take_exception(fn, 0, c->logging_on ? &trace : NULL, &st);
     drain_log_queue(c);
     if (failed) {
         emit(&c->cb, c->name, st, NULL, msg ? msg : "Python exception (no details)");
         free(msg);
+        emit_trace(c, trace);
     }
     return st;
 }
@@ -490,7 +491,7 @@ static fmi2Status bad_result(Instance *c, const char *fmt, ...)
     char *why = NULL;
     if (PyErr_Occurred()) {
         fmi2Status ignored;
-        why = take_exception(NULL, 1, 0, &ignored);
+        why = take_exception(NULL, 1, NULL, &ignored);
     }
     inst_log(c, fmi2Error, "%s%s%s", what ? what : fmt, why ? ": " : "", why ? why : "");
     free(what);
@@ -630,6 +631,14 @@ static void thread_state_drop(void)
 /* ------------------------------------------------------------------------- */
 /* Loading the model (GIL held)                                               */
 
+static int hex_value(char ch)
+{
+    if (ch >= '0' && ch <= '9') return ch - '0';
+    if (ch >= 'a' && ch <= 'f') return ch - 'a' + 10;
+    if (ch >= 'A' && ch <= 'F') return ch - 'A' + 10;
+    return -1;
+}
+
 /* "file:///a%20b/resources", "file://localhost/...", "file:/..." or a plain
  * path -> malloc'd local path without trailing slash. */
 static char *uri_to_path(const char *uri, char **err)
@@ -655,8 +664,9 @@ static char *uri_to_path(const char *uri, char **err)
     char *out = malloc(strlen(p) + 1), *q = out;
     if (!out) return NULL;
     for (; *p; p++) {
-        unsigned hi, lo;
-        if (p[0] == '%' && p[1] && p[2] && sscanf(p + 1, "%1x%1x", &hi, &lo) == 2) {
+        int hi = p[0] == '%' ? hex_value(p[1]) : -1;
+        int lo = hi >= 0 ? hex_value(p[2]) : -1;
+        if (lo >= 0) {
             *q++ = (char)(hi * 16 + lo);
             p += 2;
         } else {
@@ -784,9 +794,11 @@ static PyObject *find_slave_class(Instance *c, PyObject *mod, const char *modnam
 static void log_load_exception(Instance *c, const char *what)
 {
     fmi2Status ignored;
-    char *msg = take_exception(NULL, 1, c->logging_on, &ignored);
+    char *trace = NULL;
+    char *msg = take_exception(NULL, 1, c->logging_on ? &trace : NULL, &ignored);
     inst_log(c, fmi2Error, "fmi2Instantiate: %s: %s", what, msg ? msg : "unknown Python error");
     free(msg);
+    emit_trace(c, trace);
 }
 
 static int load_model(Instance *c)

@@ -10,6 +10,8 @@
  * usage: fmu_host LIBPYTHON FMU_SO RESOURCE_URI MODE [N]
  *   loop N     N x (instantiate, k=1, 10 steps of 0.1 s, check y == 1, free)
  *   threads N  the same, each cycle in a fresh thread
+ *   cross N    instantiate and free on the main thread, step N times on another;
+ *              prints us_per_call= (the thread that steps has no Python state)
  *   bench N    one instance, N x (fmi2DoStep + fmi2GetReal); prints us_per_call=
  *   misc       out-of-order calls, NULL arguments, double free
  * With FMU_HOST_DLCLOSE set, the FMU library is dlclose()d before exit.
@@ -131,6 +133,36 @@ static void bench(int n)
     F.free_instance(c);
 }
 
+struct cross_job {
+    fmi2Component c;
+    int n;
+    double us;
+};
+
+static void *cross_steps(void *arg)
+{
+    struct cross_job *job = arg;
+    const fmi2ValueReference vr_y = 1;
+    double y, t = 0.0, h = 1.0 / job->n, t0 = now();
+    for (int i = 0; i < job->n; i++, t += h) {
+        CHECK(F.do_step(job->c, t, h, fmi2True) == fmi2OK, "cross doStep %d", i);
+        CHECK(F.get_real(job->c, &vr_y, 1, &y) == fmi2OK, "cross getReal %d", i);
+    }
+    job->us = (now() - t0) / job->n * 1e6;
+    CHECK(fabs(y - 1.0) <= 1e-9, "cross: y = %.17g, expected 1", y);
+    return NULL;
+}
+
+static void cross(int n)
+{
+    struct cross_job job = {start(1.0), n, 0.0};
+    pthread_t th;
+    CHECK(pthread_create(&th, NULL, cross_steps, &job) == 0, "pthread_create");
+    pthread_join(th, NULL);
+    F.free_instance(job.c);
+    printf("us_per_call=%.3f\n", job.us);
+}
+
 static void misc(void)
 {
     const fmi2ValueReference vr_y = 1;
@@ -199,6 +231,8 @@ int main(int argc, char **argv)
         printf("threads ok %d\n", n);
     } else if (strcmp(mode, "bench") == 0) {
         bench(n);
+    } else if (strcmp(mode, "cross") == 0) {
+        cross(n);
     } else if (strcmp(mode, "misc") == 0) {
         misc();
     } else {

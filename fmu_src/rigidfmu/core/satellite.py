@@ -116,6 +116,7 @@ class SatelliteDynamics:
         # orbit epoch for the exact flow: r(t) = kepler(r_ep, v_ep, t - t_ep)
         self._epoch = (self.t, np.array(r0, dtype=float), np.array(v0, dtype=float))
         self.r, self.v = self._epoch[1].copy(), self._epoch[2].copy()
+        self._epoch_rp = None      # periapsis radius of the epoch's conic, computed when needed
         w0 = np.array(omega0, dtype=float)
         self._rot = LieDP45(self._rhs_rot, lambda x: x, self._scale_rot, tol, t0, w0, q0)
         self._all = None   # coupled integrator, created when needed
@@ -164,9 +165,20 @@ class SatelliteDynamics:
         alpha = 2.0 / float(np.linalg.norm(r)) - float(v @ v) / self.mu
         return 2.0 * math.pi / (math.sqrt(self.mu) * alpha ** 1.5) if alpha > 0.0 else math.inf
 
+    def _periapsis_radius(self):
+        """r_p = a (1 - e) of the current Kepler orbit (0 for a radial one)."""
+        r, v = self.r, self.v
+        h = cross(r, v)
+        e_vec = cross(v, h) / self.mu - r / float(np.linalg.norm(r))
+        return float(h @ h) / self.mu / (1.0 + float(np.linalg.norm(e_vec)))
+
     def _first_impact(self, t_a, t_b):
         """Earliest time in (t_a, t_b] at which |r| = R_earth on the Kepler arc, or None."""
         Re = self.p.R_earth
+        if self._epoch_rp is None:
+            self._epoch_rp = self._periapsis_radius()
+        if self._epoch_rp > Re * (1.0 + 1e-12):
+            return None            # the whole conic stays above the surface
         period = self._orbit_period()
         chunk = period / 8.0 if math.isfinite(period) else (t_b - t_a)
         t0 = t_a
@@ -263,6 +275,7 @@ class SatelliteDynamics:
         rot.invalidate()
         self._free = None
         self._epoch = (self.t, self.r.copy(), self.v.copy())
+        self._epoch_rp = None
         if not ok:
             self._mark_impact(self.t)
         return ok

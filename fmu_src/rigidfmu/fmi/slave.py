@@ -79,7 +79,8 @@ class TableSlave(Fmi2Slave):
         for scalar, (var, idx) in self._rows.items():
             if var.causality in causalities:
                 value = getattr(self, var.name)
-                yield scalar, var, (value[idx] if idx else value)
+                # .item(): plain Python numbers, so messages read "0", not "np.int64(0)"
+                yield scalar, var, (value[idx].item() if idx else value)
 
     # --- model hooks ----------------------------------------------------------------------
     def validate(self):
