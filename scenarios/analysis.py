@@ -63,15 +63,19 @@ def interpolate(t, y, t_query):
 
 
 def nutation_summary(t, theta, psi):
-    """theta_min, theta_max, the nutation period and the mean precession rate over whole periods,
-    from the refined maxima of theta (the bottom of each nutation loop)."""
-    t_max, th_max = refined_extrema(t, theta, "max")
-    _, th_min = refined_extrema(t, theta, "min")
-    if len(t_max) < 2:
-        raise ValueError("need at least two nutation maxima; simulate longer")
-    period = float(np.mean(np.diff(t_max)))
-    psi_at = interpolate(t, psi, [t_max[0], t_max[-1]])
-    rate = float((psi_at[1] - psi_at[0]) / (t_max[-1] - t_max[0]))
-    theta_min = float(np.min(th_min)) if len(th_min) else float(np.min(theta))
-    return dict(theta_min=min(theta_min, float(np.min(theta))), theta_max=float(np.max(th_max)),
-                nutation_period=period, mean_precession_rate=rate, t_max=t_max)
+    """theta_min, theta_max, the nutation period and the mean precession rate over whole periods.
+
+    Periods come from the refined minima of theta (the top of each nutation
+    loop); the precession is read there too, where psi changes slowest, so the
+    interpolation of psi adds the least error.
+    """
+    t_min, th_min = refined_extrema(t, theta, "min")
+    _, th_max = refined_extrema(t, theta, "max")
+    if len(t_min) < 2 or len(th_max) < 1:
+        raise ValueError("need at least two nutation minima and one maximum; simulate longer")
+    period = float((t_min[-1] - t_min[0]) / (len(t_min) - 1))
+    psi_at = interpolate(t, psi, [t_min[0], t_min[-1]])
+    rate = float((psi_at[1] - psi_at[0]) / (t_min[-1] - t_min[0]))
+    return dict(theta_min=min(float(np.min(th_min)), float(np.min(theta))),
+                theta_max=max(float(np.max(th_max)), float(np.max(theta))),
+                nutation_period=period, mean_precession_rate=rate, t_min=t_min)

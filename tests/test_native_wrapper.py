@@ -357,8 +357,7 @@ def _model_identifier(fmu: Path) -> str:
 @pytest.fixture(scope="module")
 def nw_dir(tmp_path_factory) -> Path:
     # A space in the path checks the percent-decoding of resourceLocation.
-    d = tmp_path_factory.mktemp("native wrapper")
-    return d
+    return tmp_path_factory.mktemp("native wrapper")
 
 
 @pytest.fixture(scope="module")
@@ -370,7 +369,7 @@ def nw_so(nw_dir) -> Path:
 
 @pytest.fixture(scope="module")
 def nw_fmus(nw_dir, nw_so) -> dict:
-    """{"toy": ours, "toy_stock": stock, "rich": ours}"""
+    """{"toy", "rich"}: FMUs with our binary; {"toy_stock", "rich_stock"}: as built."""
     src = nw_dir / "src"
     src.mkdir()
     (src / "toy.py").write_text(TOY)

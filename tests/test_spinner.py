@@ -31,7 +31,7 @@ def test_calculated_parameters(spinner_fmu):
     # parallel axis from the disk center to the pivot: + m L^2 on the two transverse axes only
     np.testing.assert_allclose(mat(res, "J_o")[0], np.diag([I1, I1, I3]), rtol=1e-15, atol=0)
     assert res["omega_sleep"][0] == pytest.approx(OMEGA_SLEEP, rel=1e-14)
-    assert res["omega_sleep"][0] == pytest.approx(36.5221, rel=1e-5)
+    assert res["omega_sleep"][0] == pytest.approx(36.52616, rel=1e-6)   # sqrt(4 * 4.25 * 19.62) / 0.5
     assert res["theta"][0] == pytest.approx(math.radians(30), abs=1e-15)
     # released with zero rates: the initial angular velocity is exactly omega0 e3
     np.testing.assert_array_equal(vec(res, "omega")[0], [0.0, 0.0, math.pi])
@@ -50,7 +50,7 @@ def test_invariants_over_60_s(spinner_fmu, omega):
 
 def _compare_with_lagrange(res, top, n_periods):
     m = nutation_summary(res["time"], res["theta"], res["psi"])
-    assert len(m["t_max"]) >= n_periods
+    assert len(m["t_min"]) >= n_periods
     assert abs(m["theta_max"] - top.theta_max) <= 1e-6
     assert abs(m["theta_min"] - top.theta_min) <= 1e-6
     assert m["nutation_period"] == pytest.approx(top.nutation_period, rel=1e-6)
@@ -64,7 +64,7 @@ def test_nutation_and_precession_match_the_lagrange_top(spinner_fmu, omega):
     assert top.theta_min == pytest.approx(math.radians(30), abs=1e-12)
     assert top.theta_max > math.pi / 2               # below the sleeping threshold: past horizontal
     res = simulate(spinner_fmu, 2.2 * top.nutation_period, 2e-3, start={"omega0": omega})
-    _compare_with_lagrange(res, top, 2)
+    _compare_with_lagrange(res, top, 2)          # minima at T and 2T
 
 
 def test_nutation_with_initial_rates(spinner_fmu):
@@ -179,4 +179,5 @@ def test_both_fmus_in_one_process_give_the_results_each_gives_alone(satellite_fm
     for name in ("sat", "spin"):
         alone = results[(name,)][name]
         for order, out in results.items():
-            np.testing.assert_array_equal(out[name], alone, err_msg=f"{name} in {order}")
+            if name in out:
+                np.testing.assert_array_equal(out[name], alone, err_msg=f"{name} in {order}")

@@ -838,9 +838,9 @@ static int load_model(Instance *c)
 
     name = PyUnicode_DecodeUTF8(c->name, (Py_ssize_t)strlen(c->name), "replace");
     empty = PyTuple_New(0);
-    kwargs = name && empty ? Py_BuildValue("{s:O,s:O,s:O,s:O}", "instance_name", name, "resources",
-                                           dir, "visible", c->visible ? Py_True : Py_False, "logger", Py_None)
-                           : NULL;
+    if (name && empty)
+        kwargs = Py_BuildValue("{s:O,s:O,s:O,s:O}", "instance_name", name, "resources", dir,
+                               "visible", c->visible ? Py_True : Py_False, "logger", Py_None);
     if (!kwargs) {
         log_load_exception(c, "cannot build the constructor arguments");
         goto done;
@@ -1557,15 +1557,16 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
     PyObject *r = (pt && ph) ? call_method(c, N.do_step, pt, ph) : NULL;
     Py_XDECREF(pt);
     Py_XDECREF(ph);
-    int truth = 0;
+    int returned = r != NULL, truth = 0;
     if (r) {
         truth = PyObject_IsTrue(r);
         Py_DECREF(r);
     }
-    st = py_finish(c, "fmi2DoStep", r == NULL || truth < 0);
+    st = py_finish(c, "fmi2DoStep", !returned || truth < 0);
     PyGILState_Release(g);
-    /* A model that raised with fmi_status <= warning completed the step. */
-    if (r && truth == 0) {
+    /* Only a false return value discards; a model that raised with
+     * fmi_status <= warning completed the step. */
+    if (returned && truth == 0) {
         inst_log(c, fmi2Discard, "fmi2DoStep: do_step(%g, %g) returned a false value: step discarded",
                  t, h);
         st = fmi2Discard;

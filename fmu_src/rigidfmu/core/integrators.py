@@ -45,7 +45,7 @@ _MAX_ANGLE = 1.0
 # Local errors add up over the thousands of steps of a run: each step is held to
 # this fraction of the user's tolerance so that the accumulated error of typical
 # runs (invariant drift over ~100 s of fast spin) stays at the tolerance itself.
-LOCAL_ERROR_FRACTION = 0.05
+LOCAL_ERROR_FRACTION = 0.01
 
 
 class LieDP45:
