@@ -55,8 +55,8 @@ def source_hash(name: str) -> str:
     return h.hexdigest()[:12]
 
 
-def build_fmu(name: str, dest: Path = DEFAULT_DEST) -> Path:
-    """Build ``dest/<name>.fmu`` and return its path."""
+def build_fmu(name: str, dest: Path = DEFAULT_DEST, wrapper: Path | None = None) -> Path:
+    """Build ``dest/<name>.fmu`` and return its path; ``wrapper``: an already compiled native layer."""
     from pythonfmu.builder import FmuBuilder
 
     module = MODELS[name]
@@ -74,7 +74,7 @@ def build_fmu(name: str, dest: Path = DEFAULT_DEST) -> Path:
         fmu = Path(FmuBuilder.build_FMU(entry, dest=dest, project_files=[tmp / package, requirements],
                                         needsExecutionTool=False))
         # our own FMI 2.0 layer replaces pythonfmu's linux64 binary (see native/rigidfmu_fmi2.c)
-        install_into_fmu(fmu, name, compile_wrapper(tmp / "native"))
+        install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native"))
     return fmu
 
 
@@ -101,7 +101,9 @@ def readme_with_tables(text: str) -> str:
 
 
 def build_all(dest: Path = DEFAULT_DEST, names=None) -> list[Path]:
-    return [build_fmu(name, dest) for name in (names or MODELS)]
+    with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:
+        wrapper = compile_wrapper(Path(tmp))
+        return [build_fmu(name, dest, wrapper) for name in (names or MODELS)]
 
 
 def main(argv=None) -> int:

@@ -245,3 +245,30 @@ def test_bad_tolerance_is_refused(satellite_fmu):
 def test_non_finite_input_is_refused_on_the_step(satellite_fmu):
     status, text = refused(satellite_fmu, inputs=inputs_constant(1.0, **{"F_ext[2]": float("nan")}))
     assert status == 3 and "F_ext[2] = nan" in text and "finite" in text, text
+
+
+def test_negative_or_zero_communication_step_is_an_error(satellite_fmu):
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(satellite_fmu))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(satellite_fmu)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="s")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    for h in (-1.0, 0.0):
+        with pytest.raises(Exception) as err:
+            fmu.doStep(0.0, h)
+        assert getattr(err.value, "status", None) == 3
+    fmu.doStep(0.0, 1.0)                      # still usable afterwards
+    assert fmu.getReal([0])[0] == 0.125       # m
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_readme_variable_tables_are_current():
+    import fmu_build
+    text = fmu_build.README.read_text()
+    assert fmu_build.readme_with_tables(text) == text, "run: python fmu_src/fmu_build.py --readme"
