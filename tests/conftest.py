@@ -13,10 +13,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 @pytest.fixture(scope="session")
-def build_dir() -> Path:
+def build_dir(tmp_path_factory) -> Path:
     # build in a separate process: pythonfmu's builder imports the model modules, and a
-    # process that has imported them would keep running those copies
-    dest = ROOT / "build"
+    # process that has imported them would keep running those copies; a private folder,
+    # so the suite always tests the current sources and never races another build
+    dest = tmp_path_factory.mktemp("build")
     subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)],
                    check=True)
     return dest
