@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rigidfmu.core.so3 import rotation_angle
+
 
 def refined_extrema(t, y, kind: str = "max"):
     """Times and values of the interior local extrema of a sampled smooth signal.
@@ -79,3 +81,35 @@ def nutation_summary(t, theta, psi):
     return dict(theta_min=min(float(np.min(th_min)), float(np.min(theta))),
                 theta_max=max(float(np.max(th_max)), float(np.max(theta))),
                 nutation_period=period, mean_precession_rate=rate, t_min=t_min)
+
+
+def rotation_rate_about(t, vectors, axis):
+    """Mean rate (rad/s) at which sampled 3-vectors turn about a fixed axis (right-hand rule).
+
+    The component perpendicular to the axis is tracked as an angle, unwrapped
+    and fitted with a straight line; for a uniform rotation the fit is exact.
+    """
+    e = np.asarray(axis, dtype=float)
+    e = e / np.linalg.norm(e)
+    u = np.cross(e, [1.0, 0.0, 0.0])
+    if np.linalg.norm(u) < 0.5:
+        u = np.cross(e, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(e, u)
+    v = np.asarray(vectors, dtype=float)
+    angle = np.unwrap(np.arctan2(v @ w, v @ u))
+    slope, _ = np.polyfit(np.asarray(t, dtype=float), angle, 1)
+    return float(slope)
+
+
+def relative_drift(x):
+    """max |x/x0 - 1| of a sampled scalar (or of |x - x0|/|x0| for sampled vectors)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        return float(np.max(np.abs(x / x[0] - 1.0)))
+    return float(np.max(np.linalg.norm(x - x[0], axis=1)) / np.linalg.norm(x[0]))
+
+
+def attitude_difference(Ra, Rb):
+    """Angle (rad) of the relative rotation Ra^T Rb at every sample."""
+    return np.array([rotation_angle(a.T @ b) for a, b in zip(Ra, Rb)])

@@ -249,12 +249,10 @@ def test_non_finite_input_is_refused_on_the_step(satellite_fmu):
 
 def test_negative_or_zero_communication_step_is_an_error(satellite_fmu):
     from fmpy import extract
-    from fmpy.fmi2 import FMU2Slave
+    from runner import instantiate
 
     md = read_model_description(str(satellite_fmu))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(satellite_fmu)),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="s")
-    fmu.instantiate()
+    fmu = instantiate(extract(str(satellite_fmu)), md)
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
