@@ -12,6 +12,7 @@ import math
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real
 
@@ -32,6 +33,13 @@ class TableSlave(Fmi2Slave):
     author = "rigid-body FMU team"
     license = "MIT"
     version = "0.1.0"
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # models state their default experiment as plain numbers (EXPERIMENT), FMI-version free
+        experiment = getattr(cls, "EXPERIMENT", None)
+        if experiment is not None:
+            cls.default_experiment = DefaultExperiment(**experiment)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 
 from ..core import inertia
 from ..core.satellite import (SCHEME_COUPLED, SCHEME_SPLIT, SatelliteDynamics, SatelliteParams,
@@ -81,11 +80,12 @@ VARIABLES = (
 )
 
 
-class Satellite(TableSlave):
+class SatelliteModel:
+    """The Satellite model's interface and hooks, independent of the FMI version."""
+
     description = ("Cube satellite orbiting the Earth: Newton-Euler equations about the center of "
                    "mass, optional point mass on a corner (parallel-axis theorem)")
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=30.0, step_size=0.1,
-                                           tolerance=TableSlave.DEFAULT_TOLERANCE)
+    EXPERIMENT = dict(start_time=0.0, stop_time=30.0, step_size=0.1, tolerance=TableSlave.DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
 
     def _params(self) -> SatelliteParams:
@@ -134,3 +134,7 @@ class Satellite(TableSlave):
         self.L, self.L_spin = out.L, out.L_spin
         self.R_orth_err = orthogonality_error(out.R)
         self.impacted, self.t_impact = d.impacted, d.t_impact
+
+
+class Satellite(SatelliteModel, TableSlave):
+    """FMI 2.0 co-simulation FMU of the satellite model."""

@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 
 from ..core import inertia
 from ..core.so3 import orthogonality_error
@@ -60,11 +59,12 @@ VARIABLES = (
 )
 
 
-class Spinner(TableSlave):
+class SpinnerModel:
+    """The Spinner model's interface and hooks, independent of the FMI version."""
+
     description = ("Heavy symmetric top: a disk on a massless rod from a spherical joint at a "
                    "fixed pivot, under gravity")
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.01,
-                                           tolerance=TableSlave.DEFAULT_TOLERANCE)
+    EXPERIMENT = dict(start_time=0.0, stop_time=20.0, step_size=0.01, tolerance=TableSlave.DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
 
     def _params(self) -> SpinnerParams:
@@ -97,3 +97,7 @@ class Spinner(TableSlave):
         self.R, self.q, self.omega = R, self.dyn.q.copy(), self.dyn.omega.copy()
         self.p_disk, self.theta, self.psi, self.E, self.L_z = p_disk, theta, psi, E, L_z
         self.R_orth_err = orthogonality_error(R)
+
+
+class Spinner(SpinnerModel, TableSlave):
+    """FMI 2.0 co-simulation FMU of the spinner model."""
