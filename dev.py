@@ -4,6 +4,7 @@
     python3 dev.py main    build the FMUs, run the scenarios, write results/report.md
     python3 dev.py test    build the FMUs and run the whole test suite
     python3 dev.py build   only build the FMUs into build/
+    python3 dev.py bench   the speed and accuracy benchmark (results/benchmark.json)
 
 Each command creates the virtual environment ``.venv`` on first use and
 installs the project into it (again whenever pyproject.toml changes).
@@ -33,7 +34,7 @@ def ensure_venv() -> None:
         venv.EnvBuilder(with_pip=True).create(VENV)
     print("installing the project and its dependencies into .venv", flush=True)
     subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
-    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"], check=True)
+    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test,bench]"], check=True)
     STAMP.write_text(wanted)
 
 
@@ -42,6 +43,7 @@ def main(argv: list[str]) -> int:
         "main": [str(ROOT / "scenarios" / "main.py")],
         "test": ["-m", "pytest", str(ROOT / "tests")],
         "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
+        "bench": [str(ROOT / "scenarios" / "benchmark.py")],
     }
     if not argv or argv[0] not in commands:
         print(__doc__)

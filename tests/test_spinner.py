@@ -37,9 +37,10 @@ def test_calculated_parameters(spinner_fmu):
     np.testing.assert_array_equal(vec(res, "omega")[0], [0.0, 0.0, math.pi])
 
 
-@pytest.mark.parametrize("omega", SPINS, ids=["pi", "2pi", "4pi", "6pi"])
-def test_invariants_over_60_s(spinner_fmu, omega):
-    res = simulate(spinner_fmu, 60.0, 0.05, start={"omega0": omega})
+@pytest.mark.parametrize("omega, integrator", [(w, 0) for w in SPINS] + [(6 * math.pi, 1)],
+                         ids=["pi", "2pi", "4pi", "6pi", "6pi-rk"])
+def test_invariants_over_60_s(spinner_fmu, omega, integrator):
+    res = simulate(spinner_fmu, 60.0, 0.05, start={"omega0": omega, "integrator": integrator})
     for name in ("E", "L_z"):
         x = res[name]
         assert np.max(np.abs(x / x[0] - 1)) <= 1e-9, name
@@ -58,19 +59,25 @@ def _compare_with_lagrange(res, top, n_periods):
     return m
 
 
+@pytest.mark.parametrize("integrator", [0, 1], ids=["exact", "rk"])
 @pytest.mark.parametrize("omega", SPINS, ids=["pi", "2pi", "4pi", "6pi"])
-def test_nutation_and_precession_match_the_lagrange_top(spinner_fmu, omega):
+def test_nutation_and_precession_match_the_lagrange_top(spinner_fmu, omega, integrator):
+    # integrator 0 evaluates the elliptic-function solution, 1 integrates the Newton-Euler
+    # equations; the closed form here is the independent quadrature of theory.LagrangeTop
     top = LagrangeTop(I1, I3, MGL, omega, math.radians(30))
     assert top.theta_min == pytest.approx(math.radians(30), abs=1e-12)
     assert top.theta_max > math.pi / 2               # below the sleeping threshold: past horizontal
-    res = simulate(spinner_fmu, 2.2 * top.nutation_period, 2e-3, start={"omega0": omega})
+    res = simulate(spinner_fmu, 2.2 * top.nutation_period, 2e-3,
+                   start={"omega0": omega, "integrator": integrator})
     _compare_with_lagrange(res, top, 2)          # minima at T and 2T
 
 
-def test_nutation_with_initial_rates(spinner_fmu):
+@pytest.mark.parametrize("integrator", [0, 1], ids=["exact", "rk"])
+def test_nutation_with_initial_rates(spinner_fmu, integrator):
     theta0, thetadot0, psidot0, omega = 0.7, 0.4, -0.9, 3 * math.pi
     top = LagrangeTop(I1, I3, MGL, omega, theta0, thetadot0, psidot0)
-    start = {"omega0": omega, "theta0": theta0, "thetadot0": thetadot0, "psidot0": psidot0, "psi0": 1.0}
+    start = {"omega0": omega, "theta0": theta0, "thetadot0": thetadot0, "psidot0": psidot0, "psi0": 1.0,
+             "integrator": integrator}
     res = simulate(spinner_fmu, 3.2 * top.nutation_period, 2e-3, start=start)
     assert res["psi"][0] == pytest.approx(1.0, abs=1e-15)
     _compare_with_lagrange(res, top, 3)

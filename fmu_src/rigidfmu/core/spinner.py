@@ -23,8 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import inertia
-from .integrators import LieDP45
+from .integrators import LieDP45, check_step_budget
+from .lagrange_flow import DegenerateTop, flow_from_state
 from .so3 import cross, quat_to_rot, rot_to_quat
+
+SCHEME_EXACT = 0     # the exact Lagrange-top flow where it applies, DP5(4)-RKMK otherwise
+SCHEME_RK = 1        # DP5(4)-RKMK throughout (the general, plain scheme)
 
 
 @dataclass
@@ -79,8 +83,12 @@ def axis_angles(R) -> tuple[float, float]:
 
 class SpinnerDynamics:
     def __init__(self, p: SpinnerParams, t0: float, theta0: float, psi0: float, omega0: float,
-                 thetadot0: float = 0.0, psidot0: float = 0.0, tol: float = 1e-10):
+                 thetadot0: float = 0.0, psidot0: float = 0.0, tol: float = 1e-10,
+                 scheme: int = SCHEME_EXACT):
         self.p = p
+        self.scheme = scheme
+        self._flow = None          # the exact flow in use, False if it does not apply here
+        self.tol = tol
         self.J = p.J_o
         self.J_inv = np.linalg.inv(self.J)
         self.mgL = p.m * p.g * p.L
@@ -91,6 +99,7 @@ class SpinnerDynamics:
         self._rot = LieDP45(self._rhs, lambda x: x, self._scale, tol, t0, w0, rot_to_quat(R0))
         self.psi = psi0            # continuous (unwrapped) precession angle
         self.t = float(t0)
+        self.max_steps = None      # internal steps allowed per advance() (None: no limit)
 
     def _rhs(self, t, w, R):
         # r_g x (R^T F) with r_g = L e3 and R^T F = -m g (third row of R)
@@ -106,16 +115,75 @@ class SpinnerDynamics:
         if not np.array_equal(tau_ext, self.tau_ext):
             self.tau_ext = tau_ext.copy()
             self._rot.invalidate()
+            self._flow = None      # a new epoch: the exact flow restarts from the current state
 
     def _unwrap_psi(self):
         # called at every internal step: between two of them psi moves far less than pi
         _, psi_wrapped = axis_angles(quat_to_rot(self._rot.q))
         self.psi += math.remainder(psi_wrapped - self.psi, 2.0 * math.pi)
 
+    def _exact_flow(self):
+        """The Lagrange-top flow through the current state, if the exact solution applies:
+        no applied torque, gravity, and a mass distribution symmetric about the rod."""
+        J = self.J
+        symmetric = (J[0, 0] == J[1, 1] and J[0, 1] == 0.0 and J[0, 2] == 0.0 and J[1, 2] == 0.0)
+        if self.scheme != SCHEME_EXACT or np.any(self.tau_ext != 0.0) or not symmetric:
+            self._flow = None
+            return None
+        if self._flow is None:
+            rot = self._rot
+            try:
+                self._flow = flow_from_state(J[0, 0], J[2, 2], self.mgL, rot.t, rot.R.tolist(),
+                                             rot.x.tolist(), self.psi)
+            except DegenerateTop:
+                self._flow = False
+        return self._flow or None
+
     def advance(self, t_end: float):
-        self._rot.advance(t_end, 0.05 / self._scale_floor, on_step=self._unwrap_psi)
+        flow = self._exact_flow()
+        if flow is not None and t_end > self.t:
+            R, omega, psi = flow.state(t_end)
+            rot = self._rot
+            rot.t, rot.x, rot.q = t_end, np.array(omega), rot_to_quat(np.array(R))
+            rot.invalidate()
+            self.psi, self.t = psi, t_end
+            return
+        if self.max_steps is not None and t_end > self.t:
+            check_step_budget(self.steps_estimate(t_end), self.max_steps, self.t, t_end - self.t,
+                              float(np.linalg.norm(self._rot.x)), self.tol)
+        self._rot.advance(t_end, 0.05 / self._scale_floor, on_step=self._unwrap_psi,
+                          max_steps=self.max_steps)
         self._unwrap_psi()
         self.t = self._rot.t
+
+    def steps_estimate(self, t_end: float) -> float:
+        """About how many internal steps advance(t_end) takes."""
+        if t_end <= self.t:
+            return 0.0
+        return self._rot.steps_estimate(t_end - self.t, 0.05 / self._scale_floor)
+
+    # --- snapshot (FMU state): what changes while integrating, plus what the constructor needs
+    def get_state(self) -> dict:
+        p = self.p
+        return {"params": {"m": p.m, "radius": p.radius, "L": p.L, "g": p.g,
+                           "J_body": None if p.J_body is None else np.asarray(p.J_body, float).tolist()},
+                "tol": self.tol, "scale_floor": self._scale_floor, "t": self.t, "psi": self.psi,
+                "tau_ext": self.tau_ext.tolist(), "rot": self._rot.get_state()}
+
+    @classmethod
+    def from_state(cls, s: dict) -> "SpinnerDynamics":
+        pp = dict(s["params"])
+        pp["J_body"] = None if pp["J_body"] is None else np.array(pp["J_body"], dtype=float)
+        d = cls(SpinnerParams(**pp), float(s["t"]), 0.0, 0.0, 0.0, tol=float(s["tol"]))
+        d.set_state(s)
+        return d
+
+    def set_state(self, s: dict):
+        """Restore a get_state() of a top with the same parameters (see from_state)."""
+        self._scale_floor = float(s["scale_floor"])
+        self.t, self.psi = float(s["t"]), float(s["psi"])
+        self.tau_ext = np.array(s["tau_ext"], dtype=float)
+        self._rot.set_state(s["rot"])
 
     @property
     def q(self):

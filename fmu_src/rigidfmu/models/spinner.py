@@ -10,7 +10,8 @@ import numpy as np
 
 from ..core import inertia
 from ..core.so3 import orthogonality_error
-from ..core.spinner import SpinnerDynamics, SpinnerParams, sleeping_top_threshold
+from ..core.spinner import (SCHEME_EXACT, SCHEME_RK, SpinnerDynamics, SpinnerParams,
+                            sleeping_top_threshold)
 from ..fmi.slave import FmuError, TableSlave
 from ..fmi.table import Var
 
@@ -37,6 +38,10 @@ VARIABLES = (
     Var("J_body", "parameter", "disk's inertia tensor about its center, body frame (used when "
         "inertia_from_geometry = false)", "kg.m2",
         (_J_DISK[0, 0], _J_DISK[1, 1], _J_DISK[2, 2], 0.0, 0.0, 0.0), shape="sym3"),
+    Var("integrator", "parameter", "0: the exact Lagrange-top solution while it applies (no "
+        "tau_ext, disk symmetric about the rod), Lie-group DP5(4) otherwise (default); 1: Lie-group "
+        "DP5(4) throughout", None, SCHEME_EXACT, type="Integer", min=SCHEME_EXACT, max=SCHEME_RK,
+        allowed=(SCHEME_EXACT, SCHEME_RK)),
     Var("tau_ext", "input", "external torque, body frame (e.g. a spin motor)", "N.m", (0.0,) * 3,
         shape="vec3"),
     Var("J_o", "calculatedParameter", "inertia about the pivot (parallel-axis theorem), body frame",
@@ -66,6 +71,7 @@ class SpinnerModel:
                    "fixed pivot, under gravity")
     EXPERIMENT = dict(start_time=0.0, stop_time=20.0, step_size=0.01, tolerance=TableSlave.DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
+    DYNAMICS = SpinnerDynamics          # self.dyn: restored from FMU states by its from_state
 
     def _params(self) -> SpinnerParams:
         return SpinnerParams(m=self.m, radius=self.radius, L=self.L, g=self.g,
@@ -78,11 +84,15 @@ class SpinnerModel:
             except inertia.InertiaError as exc:
                 raise FmuError(f"{exc}; valid: a symmetric positive definite tensor whose principal "
                                f"moments satisfy I1 + I2 >= I3") from None
+        J_from = f"m = {self.m!r} kg, radius = {self.radius!r} m, L = {self.L!r} m"
+        if not self.inertia_from_geometry:
+            J_from += " and J_body"
+        self.check_usable_inertia(self._params().J_o, "J_o", J_from)
 
     def start(self, t0, tol):
         p = self._params()
         self.dyn = SpinnerDynamics(p, t0, self.theta0, self.psi0, self.omega0,
-                                   self.thetadot0, self.psidot0, tol=tol)
+                                   self.thetadot0, self.psidot0, tol=tol, scheme=int(self.integrator))
         J = self.dyn.J
         self.J_o = J.copy()
         I1 = 0.5 * (J[0, 0] + J[1, 1])

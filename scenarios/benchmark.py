@@ -1,0 +1,355 @@
+"""Speed and accuracy benchmark of the FMUs, measured side by side in one process.
+
+    python3 dev.py bench            (all targets, a few minutes)
+    python3 dev.py bench --quick    (smaller counts, for a look)
+
+It builds what it needs (our FMUs and trivial pythonfmu FMUs with the same
+number of outputs), interleaves the things it compares, repeats each
+measurement, prints medians, ratios and a PASS/FAIL verdict per target, and
+writes everything to ``results/benchmark.json``. CI does not run it; no test
+times anything. Reference integrations use scipy's solve_ivp(DOP853).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+
+from rigidfmu.core.so3 import quat_to_rot, rotation_angle
+from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period
+from rigidfmu.core.integrators import kepler_flow
+from runner import instantiate, mat, simulate, vec
+
+ROOT = Path(__file__).resolve().parents[1]
+MU = 6.674e-11 * 5.972e24
+R0 = 42356e3 * np.array([0.5, 0.5, math.sqrt(0.5)])
+OMEGA0 = np.deg2rad([60.0, 80.0, 100.0])
+
+TRIVIAL = '''
+from pythonfmu import Fmi2Slave, Fmi2Causality, Real
+
+
+class Trivial{n}(Fmi2Slave):
+    """Does nothing but publish {n} Real outputs: the cost floor of a pythonfmu FMU."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for i in range({n}):
+            setattr(self, f"y{{i}}", float(i))
+            self.register_variable(Real(f"y{{i}}", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def build(dest: Path) -> dict:
+    """Our FMUs, plus trivial FMUs with as many Real outputs as each (same native layer as ours)."""
+    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)], check=True,
+                   stdout=subprocess.DEVNULL)
+    output_counts = sorted({len(real_outputs(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
+    script = textwrap.dedent(f"""
+        import sys
+        from pathlib import Path
+        sys.path.insert(0, {str(ROOT / 'fmu_src' / 'native')!r})
+        from build_native import compile_wrapper, install_into_fmu
+        from pythonfmu.builder import FmuBuilder
+        dest = Path({str(dest)!r})
+        so = compile_wrapper(dest / "native")
+        for n in {list(output_counts)!r}:
+            src = dest / f"trivial{{n}}.py"
+            src.write_text({TRIVIAL!r}.format(n=n))
+            fmu = FmuBuilder.build_FMU(src, dest=dest, needsExecutionTool=False)
+            install_into_fmu(Path(fmu), f"Trivial{{n}}", so)
+    """)
+    subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
+    fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
+    fmus.update({f"Trivial{n}": dest / f"Trivial{n}.fmu" for n in output_counts})
+    return fmus
+
+
+def real_outputs(fmu):
+    md = read_model_description(str(fmu))
+    return md, [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+
+
+def step_cost(fmu, n_steps: int, dt: float = 1e-3) -> float:
+    """µs per doStep + getReal(all Real outputs) through fmpy's low-level API."""
+    md, vrs = real_outputs(fmu)
+    inst = instantiate(extract(str(fmu)), md)
+    inst.setupExperiment(startTime=0.0)
+    inst.enterInitializationMode()
+    inst.exitInitializationMode()
+    t = 0.0
+    for _ in range(200):                                    # warm-up
+        inst.doStep(t, dt)
+        t += dt
+        inst.getReal(vrs)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        inst.doStep(t, dt)
+        t += dt
+        inst.getReal(vrs)
+    elapsed = time.perf_counter() - t0
+    inst.terminate()
+    inst.freeInstance()
+    return elapsed / n_steps * 1e6
+
+
+def target_coupling(fmus, n_steps, repeats):
+    pairs = [("Satellite", f"Trivial{len(real_outputs(fmus['Satellite'])[1])}"),
+             ("Spinner", f"Trivial{len(real_outputs(fmus['Spinner'])[1])}")]
+    samples = {name: [] for pair in pairs for name in pair}
+    for _ in range(repeats):                                # interleaved
+        for pair in pairs:
+            for name in pair:
+                samples[name].append(step_cost(fmus[name], n_steps))
+    out = {}
+    for model, trivial in pairs:
+        m, tr = statistics.median(samples[model]), statistics.median(samples[trivial])
+        out[model] = dict(us_per_step=m, trivial_us_per_step=tr, ratio=m / tr, target=2.0,
+                          passed=m / tr <= 2.0, samples=samples[model], trivial_samples=samples[trivial])
+    return out
+
+
+# --- reference integrations with scipy ----------------------------------------------------------
+
+def satellite_rhs(J, gravity_gradient):
+    J_inv = np.linalg.inv(J)
+
+    def rhs(t, y):
+        r, v, R, w = y[0:3], y[3:6], y[6:15].reshape(3, 3), y[15:18]
+        rn = np.linalg.norm(r)
+        tau = np.zeros(3)
+        if gravity_gradient:
+            rb = R.T @ r
+            tau = 3 * MU / rn ** 5 * np.cross(rb, J @ rb)
+        Rdot = R @ np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        return np.concatenate((v, -MU * r / rn ** 3, Rdot.ravel(), J_inv @ (tau - np.cross(w, J @ w))))
+    return rhs
+
+
+def dop853(rhs, y0, t_end, rtol, atol):
+    from scipy.integrate import solve_ivp
+    t0 = time.perf_counter()
+    sol = solve_ivp(rhs, (0.0, t_end), y0, method="DOP853", rtol=rtol, atol=atol)
+    return sol.y[:, -1], time.perf_counter() - t0, sol.nfev
+
+
+def satellite_errors(r, R, t, J, v0):
+    r_exact, _ = kepler_flow(R0, v0, MU, t)
+    body = AxisymmetricFreeBody.from_inertia(J, np.eye(3), OMEGA0)
+    return float(np.linalg.norm(r - r_exact)), rotation_angle(R.T @ body.R(t))
+
+
+def target_long_horizon(fmus, dop_horizon, repeats):
+    fmu = fmus["Satellite"]
+    v0 = np.array([-1.0, 1.0, 0.0]) / math.sqrt(2) * math.sqrt(MU / np.linalg.norm(R0))
+    T = kepler_period(np.linalg.norm(R0), MU)
+    out = {}
+    for gg in (False, True):
+        start = {"m0": 0.1, "gravity_gradient": gg}
+        horizon = T if not gg else dop_horizon
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            res = simulate(fmu, horizon, 10.0, start=start)
+            times.append(time.perf_counter() - t0)
+        J = mat(res, "J_c")[0]
+        r_end, R_end = vec(res, "r")[-1], mat(res, "R")[-1]
+        y0 = np.concatenate((R0, v0, np.eye(3).ravel(), OMEGA0))
+        rhs = satellite_rhs(J, gg)
+        if not gg:
+            pos_err, att_err = satellite_errors(r_end, R_end, horizon, J, v0)
+            y, dop_time, nfev = dop853(rhs, y0, dop_horizon, 1e-12, 1e-12 * np.abs(y0) + 1e-14)
+            dop_pos, dop_att = satellite_errors(y[0:3], y[6:15].reshape(3, 3), dop_horizon, J, v0)
+            reference = "closed form (Kepler + torque-free axisymmetric body)"
+        else:
+            # a tight reference: DOP853 at rtol 1e-13 over the same horizon
+            y_ref, _, _ = dop853(rhs, y0, horizon, 1e-13, 1e-13 * np.abs(y0) + 1e-15)
+            pos_err = float(np.linalg.norm(r_end - y_ref[0:3]))
+            att_err = rotation_angle(R_end.T @ y_ref[6:15].reshape(3, 3))
+            y, dop_time, nfev = dop853(rhs, y0, dop_horizon, 1e-10, 1e-10 * np.abs(y0) + 1e-12)
+            dop_pos = float(np.linalg.norm(y[0:3] - y_ref[0:3]))
+            dop_att = rotation_angle(y[6:15].reshape(3, 3).T @ y_ref[6:15].reshape(3, 3))
+            reference = "DOP853 at rtol 1e-13"
+        fmu_rate = statistics.median(times) / horizon
+        dop_rate = dop_time / dop_horizon
+        speedup = dop_rate / fmu_rate
+        passed = pos_err <= 1e-3 and att_err <= 1e-8 and speedup >= 100
+        out["gravity_gradient_on" if gg else "gravity_gradient_off"] = dict(
+            horizon_s=horizon, fmu_wall_s=statistics.median(times), position_error_m=pos_err,
+            attitude_error_rad=att_err, reference=reference, dop853_horizon_s=dop_horizon,
+            dop853_wall_s=dop_time, dop853_nfev=nfev, dop853_position_error_m=dop_pos,
+            dop853_attitude_error_rad=dop_att, speedup_per_simulated_second=speedup, target=100,
+            passed=passed)
+    return out
+
+
+def spinner_rhs(J, mgL):
+    J_inv = np.linalg.inv(J)
+
+    def rhs(t, y):
+        R, w = y[0:9].reshape(3, 3), y[9:12]
+        tau = np.array([mgL * R[2, 1], -mgL * R[2, 0], 0.0])
+        Rdot = R @ np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        return np.concatenate((Rdot.ravel(), J_inv @ (tau - np.cross(w, J @ w))))
+    return rhs
+
+
+def spinner_energy(y, J, mgL):
+    R, w = y[0:9].reshape(3, 3), y[9:12]
+    return 0.5 * w @ J @ w + mgL * R[2, 2]
+
+
+def target_spinner(fmus, horizon, repeats):
+    from rigidfmu.core.spinner import euler_zxz_to_rot
+    fmu = fmus["Spinner"]
+    out = {}
+    for w in (math.pi, 2 * math.pi, 4 * math.pi, 6 * math.pi):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            res = simulate(fmu, horizon, 0.1, start={"omega0": w})
+            times.append(time.perf_counter() - t0)
+        E = res["E"]
+        drift = float(np.max(np.abs(E / E[0] - 1)))
+        J = mat(res, "J_o")[0]
+        mgL = 1.0 * 9.81 * 2.0
+        y0 = np.concatenate((euler_zxz_to_rot(0.0, math.radians(30)).ravel(), [0.0, 0.0, w]))
+        rhs = spinner_rhs(J, mgL)
+        # the loosest DOP853 tolerance whose energy drift is no worse than ours
+        dop = None
+        for rtol in (1e-8, 1e-9, 1e-10, 1e-11, 1e-12, 1e-13):
+            y, wall, nfev = dop853(rhs, y0, horizon, rtol, rtol * 1e-2)
+            d = abs(spinner_energy(y, J, mgL) / spinner_energy(y0, J, mgL) - 1)
+            dop = dict(rtol=rtol, wall_s=wall, nfev=nfev, energy_drift_end=d)
+            if d <= max(drift, 1e-12):
+                break
+        speedup = dop["wall_s"] / statistics.median(times)
+        out[f"omega={w:.4f}"] = dict(fmu_wall_s=statistics.median(times), energy_drift=drift, dop853=dop,
+                                     speedup=speedup, target=10, passed=drift <= 1e-9 and speedup >= 10)
+    return out
+
+
+def target_memory(fmus, n_steps):
+    """RSS growth over n_steps doSteps after warm-up, each FMU in its own fresh process."""
+    out = {}
+    code = textwrap.dedent("""
+        import sys, json
+        sys.path.insert(0, %r)
+        from fmpy import extract, read_model_description
+        from runner import instantiate
+        def rss():
+            for line in open('/proc/self/status'):
+                if line.startswith('VmRSS:'):
+                    return int(line.split()[1])
+        fmu, n = sys.argv[1], int(sys.argv[2])
+        md = read_model_description(fmu)
+        vrs = [v.valueReference for v in md.modelVariables if v.causality == 'output' and v.type == 'Real']
+        inst = instantiate(extract(fmu), md)
+        inst.setupExperiment(startTime=0.0); inst.enterInitializationMode(); inst.exitInitializationMode()
+        t = 0.0
+        for _ in range(20000):
+            inst.doStep(t, 1e-3); t += 1e-3; inst.getReal(vrs)
+        before = rss()
+        for _ in range(n):
+            inst.doStep(t, 1e-3); t += 1e-3; inst.getReal(vrs)
+        print(json.dumps(dict(rss_before_kib=before, rss_after_kib=rss())))
+    """) % str(ROOT / "scenarios")
+    for name in ("Satellite", "Spinner"):
+        r = subprocess.run([sys.executable, "-c", code, str(fmus[name]), str(n_steps)], check=True,
+                           capture_output=True, text=True)
+        d = json.loads(r.stdout.strip().splitlines()[-1])
+        growth = d["rss_after_kib"] - d["rss_before_kib"]
+        out[name] = dict(d, steps=n_steps, growth_kib=growth, target_kib=1024, passed=growth < 1024)
+    return out
+
+
+def target_growth(fmus, base_horizon):
+    """Wall time against simulated horizon (1x, 10x, 100x): the fitted exponent should be ~1."""
+    out = {}
+    for name, start, dt in (("Satellite", {"m0": 0.1}, 1.0), ("Spinner", {"omega0": 4 * math.pi}, 0.1)):
+        horizons = [base_horizon, 10 * base_horizon, 100 * base_horizon]
+        walls = []
+        for h in horizons:
+            t0 = time.perf_counter()
+            simulate(fmus[name], h, dt, start=start)
+            walls.append(time.perf_counter() - t0)
+        exponent = float(np.polyfit(np.log(horizons), np.log(walls), 1)[0])
+        out[name] = dict(horizons_s=horizons, wall_s=walls, exponent=exponent,
+                         passed=abs(exponent - 1.0) <= 0.15)
+    return out
+
+
+def verdict(name, result):
+    flat = []
+    if "passed" in result:
+        flat.append(result["passed"])
+    for v in result.values():
+        if isinstance(v, dict) and "passed" in v:
+            flat.append(v["passed"])
+    return "PASS" if flat and all(flat) else "FAIL"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "benchmark.json")
+    parser.add_argument("--only", nargs="*", default=None,
+                        help="subset of: coupling long_horizon spinner memory growth sweep")
+    args = parser.parse_args(argv)
+    q = args.quick
+    wanted = set(args.only or ["coupling", "long_horizon", "spinner", "memory", "growth", "sweep"])
+    results = dict(machine=dict(platform=platform.platform(), python=sys.version.split()[0],
+                                cpus=os.cpu_count(), date=time.strftime("%Y-%m-%d %H:%M")))
+    with tempfile.TemporaryDirectory(prefix="bench_") as tmp:
+        fmus = build(Path(tmp))
+        steps = 2000 if q else 20000
+        if "coupling" in wanted:
+            print("1. coupling overhead ...", flush=True)
+            results["coupling"] = target_coupling(fmus, steps, 1 if q else 3)
+        if "long_horizon" in wanted:
+            print("2. long horizon ...", flush=True)
+            results["long_horizon"] = target_long_horizon(fmus, 500.0 if q else 5000.0, 1 if q else 3)
+        if "spinner" in wanted:
+            print("3. spinner vs DOP853 ...", flush=True)
+            results["spinner"] = target_spinner(fmus, 6.0 if q else 60.0, 1 if q else 3)
+        if "memory" in wanted:
+            print("4. memory ...", flush=True)
+            results["memory"] = target_memory(fmus, 50_000 if q else 1_000_000)
+        if "growth" in wanted:
+            print("5. growth ...", flush=True)
+            results["growth"] = target_growth(fmus, 1.0 if q else 10.0)
+        if "sweep" in wanted:
+            try:
+                import sweep
+                print("6. sweep speed-up ...", flush=True)
+                results["sweep"] = sweep.measure_speedup(fmus["Spinner"], n_runs=8 if q else 32)
+            except (ImportError, AttributeError) as exc:
+                results["sweep"] = dict(skipped=str(exc))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2, default=float))
+    print()
+    for key in ("coupling", "long_horizon", "spinner", "memory", "growth", "sweep"):
+        if key in results:
+            print(f"{key:>13}: {verdict(key, results[key])}")
+            print(textwrap.indent(json.dumps(results[key], indent=1, default=float)[:2000], "    "))
+    print(f"\nwritten: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
