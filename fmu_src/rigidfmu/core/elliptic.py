@@ -98,3 +98,69 @@ def jacobi_amplitude(u: float, k2: float) -> float:
     for r in reversed(ratios):
         phi = 0.5 * (phi + math.asin(r * math.sin(phi)))
     return phi
+
+
+def jacobi_amplitude_array(u, k2: float):
+    """Vectorised :func:`jacobi_amplitude` for a numpy array u."""
+    import numpy as np
+
+    a, b, c = 1.0, math.sqrt(1.0 - k2), math.sqrt(k2)
+    ratios = []
+    while c > 1e-16 * a:
+        a, b, c = 0.5 * (a + b), math.sqrt(a * b), 0.5 * (a - b)
+        ratios.append(c / a)
+    phi = a * np.asarray(u, dtype=float) * (1 << len(ratios))
+    for r in reversed(ratios):
+        phi = 0.5 * (phi + np.arcsin(r * np.sin(phi)))
+    return phi
+
+
+class ThirdKindSeries:
+    """tau -> P_n(tau) = int_0^tau dt / (1 - n sn^2(t | k^2)) for several n, by Fourier series.
+
+    The integrand is even and 2K-periodic in tau, and analytic in a strip about
+    the real axis, so its cosine series converges geometrically (Trefethen &
+    Weideman, SIAM Review 56, 2014) and integrates term by term:
+    P_n(tau) = g0 tau + sum_k 2 g_k sin(k w tau) / (k w), w = pi / K. Sampling
+    stops growing when the last sixteenth of the coefficients is at the FFT's
+    round-off (4e-16 of the integrand's largest value). One evaluation then costs a few microseconds instead of two Carlson
+    R_J integrals; the complete integrals check the series (mean * 2K = 2 Pi(n)).
+    """
+
+    def __init__(self, ns, k2: float):
+        import numpy as np
+
+        self.K = carlson_rf(0.0, 1.0 - k2, 1.0)
+        self.w = math.pi / self.K
+        for N in (64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384, 32768):
+            tau = np.arange(N) * (2.0 * self.K / N)
+            sn2 = np.sin(jacobi_amplitude_array(tau, k2)) ** 2
+            g = np.array([1.0 / (1.0 - n * sn2) for n in ns])
+            G = np.fft.rfft(g, axis=1).real / N
+            scale = np.max(np.abs(g), axis=1)
+            tail = np.max(np.abs(G[:, -(N // 16):]), axis=1)
+            if np.all(tail <= 4e-16 * scale):
+                break
+        else:
+            raise ValueError(f"third-kind series did not converge for n = {ns}, k^2 = {k2}")
+        keep = int(np.max(np.nonzero(np.any(np.abs(G[:, 1:]) > 1e-18 * scale[:, None], axis=0))[0],
+                          initial=0)) + 1
+        k = np.arange(1, keep + 1)
+        self.mean = G[:, 0].copy()
+        self.k_w = k * self.w
+        self.coef = 2.0 * G[:, 1:keep + 1] / self.k_w
+        self.n_terms = keep
+        # the complete integrals by Carlson: the series' mean must reproduce them
+        self.complete = [ellip_pi(n, math.pi / 2, k2) for n in ns]
+        for m, c in zip(self.mean, self.complete):
+            if abs(m * self.K - c) > 1e-12 * abs(c):
+                raise ValueError("third-kind series does not reproduce the complete integral")
+
+    def __call__(self, tau: float):
+        import numpy as np
+
+        # reduce to one period first so the harmonics' arguments stay small
+        periods = math.floor(tau / (2.0 * self.K))
+        tr = tau - periods * 2.0 * self.K
+        s = np.sin(self.k_w * tr)
+        return self.mean * tr + self.coef @ s + periods * 2.0 * np.asarray(self.complete)

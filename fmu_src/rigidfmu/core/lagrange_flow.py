@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from .elliptic import carlson_rf, ellip_f, ellip_pi, ellip_pi_parts, jacobi_amplitude
+from .elliptic import ThirdKindSeries, ellip_f, jacobi_amplitude
 
 
 class DegenerateTop(ValueError):
@@ -96,21 +96,16 @@ class LagrangeTopFlow:
         self.n2 = -self.delta / (1.0 + u1)
         self.c1 = (b - a) / (1.0 - u1)
         self.c2 = (b + a) / (1.0 + u1)
-        k2 = self.k2
-        K_parts = (carlson_rf(0.0, 1.0 - k2, 1.0), 1.0 / 3.0, 0.0, 1.0 - k2, 1.0)
-        self._Pi_complete = (ellip_pi(self.n1, math.pi / 2, k2, K_parts),
-                             ellip_pi(self.n2, math.pi / 2, k2, K_parts))
-        self._P0 = self._integrals(self.tau0)
+        try:
+            self._series = ThirdKindSeries((self.n1, self.n2), self.k2)
+        except ValueError as exc:
+            raise DegenerateTop(str(exc)) from None
+        self._P0 = self._series(self.tau0)
 
     def _integrals(self, tau):
-        """(int_0^tau dtau/(1 - n1 sn^2), the same with n2), with am(tau) taken continuously."""
-        am = jacobi_amplitude(tau, self.k2)
-        m = round(am / math.pi)
-        phi = am - m * math.pi
-        parts = ellip_pi_parts(phi, self.k2)
-        P1 = ellip_pi(self.n1, phi, self.k2, parts) + 2 * m * self._Pi_complete[0]
-        P2 = ellip_pi(self.n2, phi, self.k2, parts) + 2 * m * self._Pi_complete[1]
-        return P1, P2, am
+        """(int_0^tau dtau/(1 - n1 sn^2), the same with n2, am(tau))."""
+        P1, P2 = self._series(tau)
+        return float(P1), float(P2), jacobi_amplitude(tau, self.k2)
 
     def at(self, t):
         """(psi, theta, phi, thetadot, psidot) at time t."""

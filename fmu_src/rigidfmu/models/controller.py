@@ -1,0 +1,85 @@
+"""Detumbler FMU: a stateless rate-damping attitude controller.
+
+Thin adapter: the interface table below plus the four hooks of TableSlave;
+the law is in ``rigidfmu.core.control``. The output ``tau`` depends directly
+on the input ``omega`` (direct feedthrough; the model structure lists omega[1..3]
+as the ``dependencies`` of every output). It is re-evaluated at ``fmi2DoStep`` (from the inputs held during the
+step: zero-order hold), at ``fmi2ExitInitializationMode``, and whenever the
+outputs are read, so ``fmi2SetReal(omega)`` followed by ``fmi2GetReal(tau)``
+returns the torque for that omega without a step, in Initialization Mode too.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.control import is_saturated, rate_damping_torque
+from ..fmi.slave import TableSlave
+from ..fmi.table import Var
+
+K_START = 5e-3
+TAU_MAX_START = 1e-3
+
+VARIABLES = (
+    Var("K", "parameter", "rate-damping gain: tau = -K (omega - omega_ref) below the limit", "N.m.s",
+        K_START, min=0.0, min_open=True),
+    Var("tau_max", "parameter", "torque limit: a longer tau is scaled to norm tau_max, "
+        "keeping its direction", "N.m", TAU_MAX_START, min=0.0, min_open=True),
+    Var("omega_ref", "parameter", "reference body angular velocity (0: detumble)", "rad/s",
+        (0.0,) * 3, shape="vec3"),
+    Var("omega", "input", "measured body angular velocity, body frame", "rad/s", (0.0,) * 3,
+        shape="vec3"),
+    Var("tau", "output", "commanded torque, body frame; depends directly on the input omega "
+        "(direct feedthrough)", "N.m", shape="vec3"),
+    Var("saturated", "output", "true when -K (omega - omega_ref) is longer than tau_max",
+        None, type="Boolean"),
+)
+
+
+class DetumblerModel:
+    """The Detumbler model's interface and hooks, independent of the FMI version."""
+
+    description = ("Rate-damping (detumbling) attitude controller: tau = -K (omega - omega_ref), "
+                   "scaled to norm <= tau_max; stateless, the output tau depends directly on the "
+                   "input omega (direct feedthrough)")
+    EXPERIMENT = dict(start_time=0.0, stop_time=200.0, step_size=0.1,
+                      tolerance=TableSlave.DEFAULT_TOLERANCE)
+    VARIABLES = VARIABLES
+
+    def start(self, t0, tol):
+        # stateless: nothing to integrate; the table's ranges already checked K and tau_max
+        pass
+
+    def advance(self, t_end):
+        # stateless: the step only re-evaluates the law (update_outputs) on the held inputs
+        pass
+
+    def update_outputs(self):
+        omega = np.asarray(self.omega, dtype=float)
+        self.tau = rate_damping_torque(omega, self.K, self.tau_max, self.omega_ref)
+        self.saturated = is_saturated(omega, self.K, self.tau_max, self.omega_ref)
+
+
+class Detumbler(DetumblerModel, TableSlave):
+    """FMI 2.0 co-simulation FMU of the detumbling controller."""
+
+    # direct feedthrough: outputs read after fmi2SetReal reflect the new inputs, in every mode
+    # (Initialization Mode included: a master may exchange values there); the law is cheap
+    # and has no state, and bad parameters are refused at fmi2ExitInitializationMode
+    def get_real(self, vrs):
+        self.update_outputs()
+        return super().get_real(vrs)
+
+    def get_boolean(self, vrs):
+        self.update_outputs()
+        return super().get_boolean(vrs)
+
+    def to_xml(self, model_options=dict()):
+        # state the direct feedthrough in ModelStructure: every output depends on every input
+        # (with the saturation, each tau[i] depends on all of omega[1..3])
+        root = super().to_xml(model_options)
+        svs = root.find("ModelVariables").findall("ScalarVariable")
+        inputs = " ".join(str(i) for i, sv in enumerate(svs, start=1) if sv.get("causality") == "input")
+        outputs = root.find("ModelStructure/Outputs")
+        for unknown in outputs if outputs is not None else ():
+            unknown.attrib.setdefault("dependencies", inputs)
+        return root
