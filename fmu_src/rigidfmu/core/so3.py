@@ -38,10 +38,12 @@ def vee(W) -> np.ndarray:
 def expm_so3(u) -> np.ndarray:
     """Rodrigues' formula: ``exp(hat(u)) = I + sin(t)/t hat(u) + (1-cos t)/t^2 hat(u)^2``, t = |u|.
 
-    The small-angle branch uses the Taylor series so the result stays
-    orthogonal to round-off for every ``u`` (no 0/0).
+    Written out entry by entry (hat(u)^2 = u u^T - t^2 I), which is several times
+    cheaper than building it from numpy products. The small-angle branch uses
+    the Taylor series so the result stays orthogonal to round-off for every ``u``.
     """
-    t2 = float(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    x, y, z = float(u[0]), float(u[1]), float(u[2])
+    t2 = x * x + y * y + z * z
     if t2 < 1e-8:
         a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
         b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
@@ -49,8 +51,11 @@ def expm_so3(u) -> np.ndarray:
         t = math.sqrt(t2)
         a = math.sin(t) / t
         b = (1.0 - math.cos(t)) / t2
-    U = hat(u)
-    return np.eye(3) + a * U + b * (U @ U)
+    c = 1.0 - b * t2
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array([[c + b * x * x, bxy - a * z, bxz + a * y],
+                     [bxy + a * z, c + b * y * y, byz - a * x],
+                     [bxz - a * y, byz + a * x, c + b * z * z]])
 
 
 def dexpinv(u, w) -> np.ndarray:

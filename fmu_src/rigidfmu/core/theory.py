@@ -68,23 +68,38 @@ class AxisymmetricFreeBody:
             raise ValueError(f"inertia is not axisymmetric: principal moments {vals.tolist()}")
         return cls(I1, float(vals[k]), vecs[:, k], np.asarray(R0, float), np.asarray(omega0, float))
 
+    def __post_init__(self):
+        # everything that does not depend on t, computed once: the flow is evaluated every step
+        self.e = np.asarray(self.e, dtype=float)
+        self.R0 = np.asarray(self.R0, dtype=float)
+        self.omega0 = np.asarray(self.omega0, dtype=float)
+        self._lam = (self.I1 - self.I3) / self.I1 * float(self.e @ self.omega0)
+        J = self.I1 * np.eye(3) + (self.I3 - self.I1) * np.outer(self.e, self.e)
+        self._L = self.R0 @ (J @ self.omega0)
+        self._L_over_I1 = self._L / self.I1
+        self._Lb_over_I1 = self.R0.T @ self._L_over_I1
+        self._lam_e = self._lam * self.e
+
     @property
     def body_precession_rate(self) -> float:
         """lam: rate at which omega circles the symmetry axis in the body frame, rad/s."""
-        return (self.I1 - self.I3) / self.I1 * float(self.e @ self.omega0)
+        return self._lam
 
     @property
     def L_inertial(self) -> np.ndarray:
-        J = self.I1 * np.eye(3) + (self.I3 - self.I1) * np.outer(self.e, self.e)
-        return self.R0 @ (J @ self.omega0)
+        return self._L.copy()
+
+    def state(self, t: float):
+        """(R(t), omega(t)) with one evaluation of each exponential."""
+        E2 = expm_so3(t * self._lam_e)
+        R = expm_so3(t * self._L_over_I1) @ self.R0 @ E2
+        return R, E2.T @ self._Lb_over_I1 + self._lam_e
 
     def omega(self, t: float) -> np.ndarray:
-        lam = self.body_precession_rate
-        return expm_so3(-t * lam * self.e) @ (self.R0.T @ self.L_inertial / self.I1) + lam * self.e
+        return self.state(t)[1]
 
     def R(self, t: float) -> np.ndarray:
-        lam = self.body_precession_rate
-        return expm_so3(t * self.L_inertial / self.I1) @ self.R0 @ expm_so3(t * lam * self.e)
+        return self.state(t)[0]
 
 
 # --- heavy symmetric (Lagrange) top ------------------------------------------------------------
