@@ -1,0 +1,136 @@
+"""The FMI-version-free half of the adapter: the table's checks and the model hooks' call order.
+
+Both FMU adapters, :class:`rigidfmu.fmi.slave.TableSlave` (FMI 2.0, pythonfmu)
+and :class:`rigidfmu.fmi3.slave.TableSlave3` (FMI 3.0, pythonfmu3), inherit
+:class:`TableLifecycle`, so the two FMI versions check the same things with the
+same messages and call the model hooks at the same places:
+
+- ExitInitializationMode (:meth:`TableLifecycle._initialize`): the range of every
+  parameter and input, ``validate``, ``start``, ``update_outputs``, finite results;
+- DoStep: :meth:`~TableLifecycle._require_initialized`,
+  :meth:`~TableLifecycle._check_step_args`, the inputs' ranges,
+  :meth:`~TableLifecycle._advance` (``advance``), ``update_outputs``, finite outputs.
+
+This module imports neither pythonfmu nor pythonfmu3; the adapters translate the
+:class:`FmuError` raised here into their FMI version's status and log.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core import inertia
+from ..core.integrators import StepBudgetExceeded
+
+
+class FmuError(ValueError):
+    """A refusal the user can act on: reported as fmi2Error/fmi3Error with this text in the log.
+
+    Also importable as ``rigidfmu.fmi.slave.FmuError``."""
+    fmi_status = 3               # fmi2Error == fmi3Error == 3
+
+
+class TableLifecycle:
+    """Checks and hook calls shared by the FMI 2.0 and FMI 3.0 adapters.
+
+    The adapter sets ``self._rows`` (scalar or array-element name -> (Var, index)),
+    ``time``, ``tolerance`` and ``initialized``, and the prefix of the FMI function
+    names in its messages (``FMI``).
+    """
+    DEFAULT_TOLERANCE = 1e-10
+    MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
+    FMI = "fmi2"
+
+    def scalar_values(self, causalities):
+        """(scalar name, row, value) for every scalar of the given causalities."""
+        for scalar, (var, idx) in self._rows.items():
+            if var.causality in causalities:
+                value = getattr(self, var.name)
+                # .item(): plain Python numbers, so messages read "0", not "np.int64(0)"
+                yield scalar, var, (value[idx].item() if idx else value)
+
+    # --- model hooks ----------------------------------------------------------------------
+    def validate(self):
+        """Model-specific checks of the parameters; raise FmuError."""
+
+    def start(self, t0: float, tol: float):
+        raise NotImplementedError
+
+    def advance(self, t_end: float):
+        raise NotImplementedError
+
+    def update_outputs(self):
+        raise NotImplementedError
+
+    # --- checks ---------------------------------------------------------------------------
+    def _check(self, causalities):
+        for scalar, var, value in self.scalar_values(causalities):
+            try:
+                var.check(scalar, value)
+            except ValueError as exc:
+                raise FmuError(str(exc)) from None
+
+    def _check_finite(self, causalities, when: str):
+        for scalar, var, value in self.scalar_values(causalities):
+            if not math.isfinite(value):
+                value = value.item() if hasattr(value, "item") else value   # inf, not np.float64(inf)
+                raise FmuError(f"{var.causality} {scalar} became {value!r} {when}; the inputs "
+                               f"or parameters leave the model's valid range"
+                               f"{self.extreme_values_hint()}")
+
+    EXTREME = (1e-100, 1e100)    # magnitudes named in failure messages as the likely cause
+
+    def extreme_values_hint(self) -> str:
+        """' (values of extreme magnitude: m = 1e+300)' for the parameters and inputs far outside
+        everyday ranges, to name the likely cause of an overflow; '' if there are none."""
+        lo, hi = self.EXTREME
+        named = [f"{scalar} = {value!r}" for scalar, var, value in
+                 self.scalar_values(("parameter", "input"))
+                 if var.type == "Real" and value != 0.0 and not lo <= abs(value) <= hi]
+        return f" (values of extreme magnitude: {', '.join(named)})" if named else ""
+
+    def check_usable_inertia(self, J, name: str, sources: str):
+        """Refuse an inertia tensor computed from parameters that floating point cannot carry
+        (overflow to inf, underflow to a singular tensor), naming the parameters."""
+        try:
+            inertia.check_inertia(J, name)
+            if not np.all(np.isfinite(np.linalg.inv(J))):
+                raise inertia.InertiaError(f"{name}'s inverse overflows")
+        except (ValueError, ArithmeticError) as exc:
+            raise FmuError(f"{sources} give an inertia {name} the model cannot use: {exc}; keep "
+                           f"the masses and lengths within floating-point range") from None
+
+    def _require_initialized(self):
+        if not self.initialized:
+            raise FmuError(f"{self.FMI}DoStep is not allowed before {self.FMI}ExitInitializationMode")
+
+    def _check_step_args(self, current_time, step_size):
+        if not (math.isfinite(step_size) and step_size > 0.0):
+            raise FmuError(f"communicationStepSize = {step_size!r} is invalid: valid range is > 0 s")
+        if abs(current_time - self.time) > 1e-9 * max(1.0, abs(self.time)):
+            raise FmuError(f"currentCommunicationPoint = {current_time!r} does not continue the "
+                           f"simulation, which is at t = {self.time!r} s")
+
+    # --- hook calls -----------------------------------------------------------------------
+    def _initialize(self):
+        """Body of ExitInitializationMode: check, validate, start, first outputs."""
+        self._check(("parameter", "input"))
+        self.validate()
+        try:
+            self.start(self.time, self.tolerance)
+        except (ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
+            raise FmuError(f"{exc}{self.extreme_values_hint()}") from None
+        self.update_outputs()
+        self._check_finite(("calculatedParameter", "output"), f"at t = {self.time!r} s")
+        self.initialized = True
+
+    def _advance(self, t_end):
+        """``advance`` to t_end; a failed integration becomes FmuError (a step budget passes)."""
+        try:
+            self.advance(t_end)
+        except StepBudgetExceeded:
+            raise
+        except (ValueError, ArithmeticError) as exc:     # ZeroDivisionError was fatal before
+            raise FmuError(f"integration failed in [{self.time!r}, {t_end!r}] s: {exc}"
+                           f"{self.extreme_values_hint()}") from None

@@ -1,0 +1,268 @@
+"""The FMI 3.0 variants (pythonfmu3) against the FMI 2.0 FMUs, run through fmpy.
+
+Both are built from the same variable tables and model mixins; what the FMI 3.0
+adapter changes is the interface's shape (arrays instead of structured scalars),
+the independent variable ``time`` and the statuses pythonfmu3's native layer can
+return. The results must be the same to the bit.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+from fmpy.validation import validate_fmu
+
+from fmu_build import model_class
+from fmu_run import Log, recorded, refused, simulate
+from runner import instantiate
+
+ROOT = Path(__file__).resolve().parents[1]
+FMI3_ERROR, FMI3_FATAL = 3, 4
+# (parameters, stop time, output interval) of the FMI 2.0 vs 3.0 comparison runs
+RUNS = {
+    "Satellite": ({"m0": 0.1}, 5.0, 0.1),
+    "Spinner": ({"omega0": 12.566}, 5.0, 0.01),
+}
+
+
+@pytest.fixture(scope="module")
+def fmi3_dir(tmp_path_factory) -> Path:
+    # a separate process, as for the FMI 2.0 FMUs (conftest.build_dir)
+    dest = tmp_path_factory.mktemp("build_fmi3")
+    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--fmi3",
+                    "--dest", str(dest)], check=True)
+    return dest / "fmi3"
+
+
+@pytest.fixture
+def fmu2(satellite_fmu, spinner_fmu):
+    return {"Satellite": satellite_fmu, "Spinner": spinner_fmu}
+
+
+def simulate3(fmu, stop, dt, start=None, start_time=0.0, outputs=None, log=None):
+    """simulate_fmu of an FMI 3.0 FMU with its log collected as (status, message) in ``log``."""
+    md = read_model_description(str(fmu))
+    unzipdir = extract(str(fmu))
+    if log is None:
+        log = []
+
+    def log_message(env, status, category, message):
+        log.append((int(status), message.decode("utf-8", "replace")))
+
+    inst = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir,
+                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName="instance")
+    inst.instantiate(logMessage=log_message)
+    try:
+        return simulate_fmu(unzipdir, start_time=start_time, stop_time=stop, output_interval=dt,
+                            start_values=start or {}, model_description=md, fmu_instance=inst,
+                            output=outputs if outputs is not None else recorded(fmu))
+    finally:
+        inst.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def refused3(fmu, start, stop=1.0, dt=0.1):
+    log = []
+    try:
+        simulate3(fmu, stop, dt, start=start, log=log)
+    except FMICallException as exc:
+        return exc.status, "\n".join(m for _, m in log)
+    raise AssertionError(f"the FMI 3.0 FMU accepted {start}; log: {log}")
+
+
+def base(name: str) -> str:
+    return name.split("[")[0]
+
+
+def assert_same_results(r2, r3):
+    """Every FMI 3.0 column (array columns element by element) equals the FMI 2.0 scalars."""
+    for col in r3.dtype.names:
+        a3 = r3[col]
+        if a3.ndim == 1:
+            pairs = [(col, a3)]
+        else:
+            pairs = [(f"{col}[{','.join(str(i + 1) for i in idx)}]", a3[(slice(None), *idx)])
+                     for idx in np.ndindex(*a3.shape[1:])]
+        for name, values in pairs:
+            a2 = r2[name]
+            assert np.array_equal(a2, values), \
+                f"{name}: FMI 2.0 and 3.0 differ by up to {np.max(np.abs(a2 - values)):.3g}"
+
+
+@pytest.mark.parametrize("name", ["Satellite", "Spinner"])
+def test_fmi3_fmu_validates_and_mirrors_the_fmi2_interface(fmi3_dir, fmu2, name):
+    fmu3 = fmi3_dir / f"{name}.fmu"
+    assert validate_fmu(str(fmu3)) == []
+    md3, md2 = read_model_description(str(fmu3)), read_model_description(str(fmu2[name]))
+    assert md3.fmiVersion == "3.0" and md3.modelName == name
+    cs = md3.coSimulation
+    assert cs.modelIdentifier == name and not cs.needsExecutionTool
+    assert cs.canHandleVariableCommunicationStepSize
+    v3 = {v.name: v for v in md3.modelVariables}
+    assert v3.pop("time").causality == "independent"
+    # the same quantities with the same causality, variability, unit and description
+    rows2 = {}
+    for v in md2.modelVariables:
+        rows2.setdefault(base(v.name), v)
+    assert set(v3) == set(rows2)
+    for n, v in v3.items():
+        w = rows2[n]
+        assert (v.causality, v.variability, v.unit) == (w.causality, w.variability, w.unit), n
+        assert v.description and v.description.startswith(w.description), n
+        assert (v.min, v.max) == (w.min, w.max), n
+    shapes = {n: tuple(v.shape or ()) for n, v in v3.items()}
+    assert shapes["R"] == (3, 3) and shapes["q"] == (4,) and shapes["omega"] == (3,)
+    assert shapes["J_body"] == (3, 3)
+    # start values: exactly the model's, arrays row-major (pythonfmu 0.7.0 rounds the FMI 2.0
+    # ones to 16 digits: r0[2] = 21178000 for 21177999.999999996)
+    rows = {var.name: var for var in model_class(name).VARIABLES}
+    for n, v in v3.items():
+        if v.start is not None:
+            exact = np.ravel(rows[n].initial_value()).tolist()
+            parse = {"Float64": float, "Int32": int, "Boolean": lambda b: b == "true"}[v.type]
+            assert [parse(x) for x in v.start.split()] == exact, n
+    for v in md2.modelVariables:
+        if v.start is not None and v.type == "Real":
+            idx = [int(i) - 1 for i in v.name[v.name.index("[") + 1:-1].split(",")] \
+                if "[" in v.name else [0]
+            flat = idx[0] if len(idx) == 1 else 3 * idx[0] + idx[1]
+            s3 = float(v3[base(v.name)].start.split()[flat])
+            assert abs(s3 - float(v.start)) <= 1e-15 * abs(s3), v.name
+    de2, de3 = md2.defaultExperiment, md3.defaultExperiment
+    assert [float(getattr(de3, a)) for a in ("startTime", "stopTime", "stepSize", "tolerance")] == \
+           [float(getattr(de2, a)) for a in ("startTime", "stopTime", "stepSize", "tolerance")]
+    # pythonfmu3's own native layer, unchanged
+    import pythonfmu3
+    stock = Path(pythonfmu3.__file__).parent / "resources/binaries/x86_64-linux/libpythonfmu-export.so"
+    with zipfile.ZipFile(fmu3) as z:
+        assert z.read(f"binaries/x86_64-linux/{name}.so") == stock.read_bytes()
+
+
+@pytest.mark.parametrize("name", ["Satellite", "Spinner"])
+def test_fmi3_outputs_equal_fmi2_outputs_bit_for_bit(fmi3_dir, fmu2, name):
+    start, stop, dt = RUNS[name]
+    r2 = simulate(fmu2[name], stop, dt, start=start)
+    r3 = simulate3(fmi3_dir / f"{name}.fmu", stop, dt, start=start)
+    assert len(r3) == len(r2) == round(stop / dt) + 1
+    assert r3["R"].shape[1:] == (3, 3) and r3["omega"].shape[1:] == (3,)
+    assert_same_results(r2, r3)
+
+
+def test_symmetric_tensor_as_a_3x3_array_and_a_start_time_from_the_first_step(fmi3_dir, fmu2):
+    J = np.array([[0.3, 0.01, -0.02], [0.01, 0.25, 0.015], [-0.02, 0.015, 0.5]])
+    start2 = {"inertia_from_geometry": False, "omega0": 6.0}
+    start2.update({f"J_body[{i + 1},{j + 1}]": J[i, j] for i, j in
+                   [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]})
+    start3 = {"inertia_from_geometry": False, "omega0": 6.0, "J_body": J.ravel().tolist()}
+    # FMI 2.0 from t = 1 s through fmpy with the project's logging callbacks
+    md = read_model_description(str(fmu2["Spinner"]))
+    unzipdir = extract(str(fmu2["Spinner"]))
+    inst = instantiate(unzipdir, md)
+    try:
+        r2 = simulate_fmu(unzipdir, start_time=1.0, stop_time=2.0, output_interval=0.1,
+                          start_values=start2, model_description=md, fmu_instance=inst,
+                          output=recorded(fmu2["Spinner"]))
+    finally:
+        inst.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+    r3 = simulate3(fmi3_dir / "Spinner.fmu", 2.0, 0.1, start=start3, start_time=1.0)
+    assert r3["time"][0] == 1.0
+    np.testing.assert_array_equal(r3["J_o"][0], r3["J_o"][0].T)
+    assert_same_results(r2, r3)
+
+
+def test_bad_parameters_and_inputs_are_refused_with_the_fmi2_messages(fmi3_dir, satellite_fmu):
+    fmu3 = fmi3_dir / "Satellite.fmu"
+    status2, text2 = refused(satellite_fmu, start={"m": -1.0})
+    status3, text3 = refused3(fmu3, {"m": -1.0})
+    message = "m = -1.0 is invalid: valid range is > 0 kg"
+    assert message in text2 and message in text3
+    # pythonfmu3's native layer makes any exception in fmi3ExitInitializationMode fatal
+    assert status2 == 3 and status3 == FMI3_FATAL
+    status, text = refused3(fmu3, {"corner": [1, 0, 1]})
+    assert status == FMI3_FATAL and "corner[2] = 0 is invalid: valid range is -1 or 1" in text
+    status, text = refused3(fmu3, {"inertia_from_geometry": False,
+                                   "J_body": [1.0, 0.1, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, 1.0]})
+    assert status == FMI3_FATAL and "J_body[1,2] = 0.1 but J_body[2,1] = 0.2" in text
+
+    # a refusal in fmi3DoStep is fmi3Error with the message logged
+    md = read_model_description(str(fmu3))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipdir = extract(str(fmu3))
+    log = []
+    inst = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="Satellite",
+                     instanceName="instance")
+    inst.instantiate(logMessage=lambda env, st, cat, msg: log.append((int(st), msg.decode())))
+    try:
+        inst.enterInitializationMode(startTime=0.0)
+        inst.exitInitializationMode()
+        inst.doStep(0.0, 0.1)
+        inst.setFloat64([vr["F_ext"]], [float("inf"), 0.0, 0.0])
+        with pytest.raises(FMICallException) as exc:
+            inst.doStep(0.1, 0.1)
+        assert exc.value.status == FMI3_ERROR
+        assert log[-1] == (FMI3_ERROR, "F_ext[1] = inf is invalid: valid range is finite N")
+        with pytest.raises(FMICallException) as exc:
+            inst.doStep(0.1, -0.1)
+        assert exc.value.status == FMI3_ERROR
+        assert "communicationStepSize = -0.1 is invalid" in log[-1][1]
+    finally:
+        inst.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def test_impact_warning_is_logged_with_warning_status(fmi3_dir, satellite_fmu):
+    start = {"r0": [6.4e6, 0.0, 0.0], "v0": [0.0, 0.0, 0.0]}
+    log3 = []
+    r3 = simulate3(fmi3_dir / "Satellite.fmu", 100.0, 50.0, start=start, log=log3)
+    log2 = Log()
+    r2 = simulate(satellite_fmu, 100.0, 50.0, log=log2,
+                  start={"r0[1]": 6.4e6, "r0[2]": 0.0, "r0[3]": 0.0, "v0[1]": 0.0, "v0[2]": 0.0,
+                         "v0[3]": 0.0})
+    warnings3 = [m for s, m in log3 if s == 1]
+    warnings2 = [m for s, m in log2 if s == 1]
+    assert len(warnings3) == 1 and warnings3 == warnings2 and "hit the Earth" in warnings3[0]
+    assert r3["impacted"][-1] and r3["t_impact"][-1] == r2["t_impact"][-1] > 0.0
+
+
+REFUSALS = '''
+import gc, shutil, sys
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+fmu, n = sys.argv[1], int(sys.argv[2])
+md = read_model_description(fmu)
+unzipdir = extract(fmu)
+fatal = 0
+for _ in range(n):
+    inst = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="Satellite",
+                     instanceName="i")
+    inst.instantiate(logMessage=lambda *args: None)
+    try:
+        simulate_fmu(unzipdir, stop_time=0.2, output_interval=0.1, start_values={"m": -1.0},
+                     model_description=md, fmu_instance=inst)
+    except FMICallException as exc:
+        fatal += exc.status == 4
+    inst.freeInstance()
+    gc.collect()
+alive = [o for o in gc.get_objects() if type(o).__name__ == "Satellite" and hasattr(o, "log_queue")]
+print(fatal, len(alive))
+shutil.rmtree(unzipdir, ignore_errors=True)
+'''
+
+
+def test_repeated_refusals_neither_crash_nor_leak(fmi3_dir):
+    # pythonfmu3 0.3.4's native layer releases the instance twice after an exception; without
+    # the compensation in rigidfmu.fmi3.slave this process segfaults within ten refusals
+    run = subprocess.run([sys.executable, "-c", REFUSALS, str(fmi3_dir / "Satellite.fmu"), "40"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["40", "0"]
