@@ -1,0 +1,325 @@
+"""Our FMUs in a plain C host (issue 5, section 2: non-Python hosts).
+
+tests/c_host/fmu_run.c is an FMI 2.0 co-simulation master that knows nothing
+about Python: it dlopen()s binaries/linux64/<id>.so of an extracted FMU and
+drives it through the standard call sequence. fmu_src/host_env.py supplies
+the environment it needs (libpython preloaded or dlopen()ed RTLD_GLOBAL,
+PYTHONHOME, PYTHONPATH). Every C host and fmpy run is a subprocess.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+C_HOST = Path(__file__).resolve().parent / "c_host" / "fmu_run.c"
+STOCK_SO = "pythonfmu/resources/binaries/linux64/libpythonfmu-export.so"
+
+
+def _load_host_env():
+    spec = importlib.util.spec_from_file_location("rigidfmu_host_env", ROOT / "fmu_src" / "host_env.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+host_env = _load_host_env()
+
+pytestmark = [
+    pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available"),
+    pytest.mark.skipif(not sysconfig.get_config_var("Py_ENABLE_SHARED"),
+                       reason="Python was built without a shared libpython"),
+]
+
+# The experiment of the comparison with fmpy: the parameter that makes each case interesting.
+CASES = {"Satellite": {"m0": 0.1}, "Spinner": {"omega0": 12.566}}
+
+# Runs experiments through fmpy; argv[1] is a JSON list of jobs, prints one JSON line.
+# Floats travel as float.hex() so the comparison is exact.
+FMPY_REF = r'''
+import json, sys, time
+from fmpy import read_model_description, extract, simulate_fmu
+from fmpy.fmi2 import FMU2Slave
+
+out = []
+for job in json.loads(sys.argv[1]):
+    fmu, md = job["fmu"], read_model_description(job["fmu"])
+    names = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    if job["kind"] == "simulate":
+        r = simulate_fmu(fmu, start_values=job["start"], stop_time=job["stop"],
+                         output_interval=job["h"], output=names)
+        out.append({"names": names, "rows": [[float(row[n]).hex() for n in ["time"] + names]
+                                             for row in r]})
+    else:  # bench: the C host's loop, through fmpy's ctypes layer
+        vrs = [v.valueReference for v in md.modelVariables if v.name in names]
+        by = {v.name: v.valueReference for v in md.modelVariables}
+        s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+        s.instantiate()
+        s.setupExperiment(tolerance=float(md.defaultExperiment.tolerance), startTime=0.0)
+        s.setReal([by[k] for k in job["start"]], list(job["start"].values()))
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        t, h, n = 0.0, job["h"], job["n"]
+        for _ in range(n // 10 + 1):
+            s.doStep(t, h); t += h
+        t0 = time.perf_counter()
+        for _ in range(n):
+            s.doStep(t, h); s.getReal(vrs); t += h
+        out.append({"us_per_call": (time.perf_counter() - t0) / n * 1e6})
+        s.terminate()
+        s.freeInstance()
+print(json.dumps(out))
+'''
+
+
+def _run(args, env=None, timeout=600):
+    return subprocess.run([str(a) for a in args], capture_output=True, text=True, env=env,
+                          timeout=timeout)
+
+
+def _fmpy(jobs: list[dict]) -> list[dict]:
+    env = host_env.host_process_env({})  # no LD_PRELOAD or PYTHONPATH of ours in a Python host
+    proc = _run([sys.executable, "-c", FMPY_REF, json.dumps(jobs)], env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _rows(stdout: str, model: str) -> list[list[float]]:
+    """The host's `out <id> <loop> <t> <values...>` lines of one model, per loop."""
+    return [[int(p[2])] + [float.fromhex(x) for x in p[3:]]
+            for p in (line.split() for line in stdout.splitlines())
+            if p[:2] == ["out", model]]
+
+
+def _extract(fmu: Path, dest: Path, binary: Path | None = None) -> Path:
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(dest)
+    if binary is not None:  # pythonfmu's stock binary instead of ours
+        shutil.copy(binary, dest / "binaries" / "linux64" / f"{fmu.stem}.so")
+    return dest
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory, satellite_fmu, spinner_fmu):
+    """The compiled C host, its environment and both FMUs extracted (ours and stock)."""
+    import pythonfmu
+    from fmpy import read_model_description
+
+    tmp = tmp_path_factory.mktemp("c host")  # a space: resourceLocation must be percent-encoded
+    exe = host_env.compile_c_host(tmp)
+    stock = Path(pythonfmu.__file__).parents[1] / STOCK_SO
+    fmus = {}
+    for fmu in (satellite_fmu, spinner_fmu):
+        md = read_model_description(fmu)
+        outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        by_name = {v.name: v for v in md.modelVariables}
+        name = fmu.stem
+        args = ["--out", ",".join(str(v.valueReference) for v in outs)]
+        for k, val in CASES[name].items():
+            args += ["--set", f"{by_name[k].valueReference}={val!r}"]
+        fmus[name] = {
+            "fmu": fmu, "dir": _extract(fmu, tmp / name),
+            "stock_dir": _extract(fmu, tmp / f"{name} stock", stock),
+            "outputs": [v.name for v in outs], "args": args,
+            "tol": md.defaultExperiment.tolerance,
+        }
+    return {"exe": exe, "env": host_env.environment(), "fmus": fmus}
+
+
+def _host(host, *args, dlopen=False, base_env=None, timeout=600):
+    cmd = [host["exe"]] + (["--libpython", host["env"]["LD_PRELOAD"]] if dlopen else []) + list(args)
+    return _run(cmd, env=host_env.host_process_env(host["env"], dlopen=dlopen, base=base_env),
+                timeout=timeout)
+
+
+def _experiment(host, name, steps, h, stop, which="dir", extra=()):
+    """Host arguments for `steps` steps of `h` on fmpy's grid (t_k = k h), with the
+    tolerance (the model description's default) and stop time fmpy passes."""
+    f = host["fmus"][name]
+    return [*extra, "--steps", steps, "--h", repr(h), "--tol", f["tol"], "--stop", repr(stop),
+            *f["args"], f[which]]
+
+
+# --------------------------------------------------------------------------- host_env
+
+
+def test_host_env_prints_the_environment():
+    import numpy
+
+    proc = _run([sys.executable, ROOT / "fmu_src" / "host_env.py"])
+    assert proc.returncode == 0, proc.stderr
+    exported = dict(re.findall(r"^export (\w+)=(\S+)$", proc.stdout, re.M))
+    env = host_env.environment()
+    assert exported == env
+    libpython = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME")
+    assert env["LD_PRELOAD"] == str(libpython) and libpython.is_file()
+    assert env["PYTHONHOME"] == sys.base_prefix
+    assert str(Path(numpy.__file__).resolve().parents[1]) in env["PYTHONPATH"].split(":")
+    assert f'dlopen("{libpython}", RTLD_NOW | RTLD_GLOBAL)' in proc.stdout
+    assert json.loads(_run([sys.executable, ROOT / "fmu_src" / "host_env.py", "--format", "json"])
+                      .stdout) == env
+
+
+@pytest.mark.parametrize("dlopen", [False, True], ids=["LD_PRELOAD", "dlopen"])
+def test_host_env_check(satellite_fmu, spinner_fmu, dlopen):
+    fmu = spinner_fmu if dlopen else satellite_fmu
+    cmd = [sys.executable, ROOT / "fmu_src" / "host_env.py", "--check", fmu, "--steps", "2"]
+    proc = _run(cmd + (["--dlopen"] if dlopen else []))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert f"OK: {fmu.name} ran in a C host" in proc.stdout
+    assert re.search(r"^  R_orth_err +\S+$", proc.stdout, re.M)
+
+
+# --------------------------------------------------------------------------- numbers
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_outputs_equal_fmpy(host, name):
+    """100 steps of 0.1 s, every Real output at every communication point, bit for bit."""
+    f = host["fmus"][name]
+    with ThreadPoolExecutor(2) as ex:
+        c_run = ex.submit(_host, host, *_experiment(host, name, 100, 0.1, 10.0, extra=["--print", "all"]))
+        ref, = _fmpy([{"kind": "simulate", "fmu": str(f["fmu"]), "start": CASES[name],
+                       "stop": 10.0, "h": 0.1}])
+        proc = c_run.result()
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert ref["names"] == f["outputs"]
+    ours = [row[1:] for row in _rows(proc.stdout, name)]
+    theirs = [[float.fromhex(x) for x in row] for row in ref["rows"]]
+    assert len(ours) == len(theirs) == 101
+    assert ours[-1][0] == 10.0
+    diff = [(i, ["time", *f["outputs"]][j], a, b)
+            for i, (ra, rb) in enumerate(zip(ours, theirs))
+            for j, (a, b) in enumerate(zip(ra, rb)) if a != b]
+    assert not diff, f"{len(diff)} values differ from fmpy's, first: {diff[:5]}"
+
+
+# --------------------------------------------------------------------------- load/unload
+
+
+def test_load_run_unload_100_times_in_50_processes(host, capsys):
+    """50 processes (25 with LD_PRELOAD, 25 dlopen()ing libpython), each 100 x
+    (dlopen, instantiate, 3 steps of 1 ms, read outputs, free, dlclose) of
+    both FMUs; every run must exit 0 and every cycle give fmpy's numbers."""
+    args = ["--loops", "100"]
+    for name in CASES:
+        args += _experiment(host, name, 3, 0.001, 0.003)
+    runs = [i % 2 == 1 for i in range(50)]  # dlopen?
+    with ThreadPoolExecutor(2) as ex:
+        ref = ex.submit(_fmpy, [{"kind": "simulate", "fmu": str(host["fmus"][n]["fmu"]),
+                                 "start": CASES[n], "stop": 0.003, "h": 0.001} for n in CASES])
+        procs = list(ex.map(lambda dl: _host(host, *args, dlopen=dl, timeout=300), runs))
+        ref = dict(zip(CASES, ref.result()))
+
+    clean = [p.returncode == 0 for p in procs]
+    with capsys.disabled():
+        print(f"\nC host: {sum(clean)}/{len(procs)} clean exits "
+              f"({sum(c for c, dl in zip(clean, runs) if not dl)}/25 LD_PRELOAD, "
+              f"{sum(c for c, dl in zip(clean, runs) if dl)}/25 dlopen); each run 100 x "
+              f"load/instantiate/step/free/dlclose of Satellite and Spinner")
+    bad = [(i, p.returncode, p.stderr[-1500:]) for i, p in enumerate(procs) if p.returncode != 0]
+    assert not bad, f"{len(bad)} of {len(procs)} runs failed; first: {bad[0]}"
+    for p in procs:
+        # dlclose really unloads our wrapper (it registers no destructor, exports nothing to Python)
+        assert "done loops=100 cycles=200 unloaded=200" in p.stdout
+        for name in CASES:
+            rows = _rows(p.stdout, name)
+            assert [r[0] for r in rows] == list(range(100))
+            expected = [float.fromhex(x) for x in ref[name]["rows"][-1]]
+            assert all(r[1:] == expected for r in rows), f"{name}: a cycle differs from fmpy"
+
+
+# --------------------------------------------------------------------------- stock binary
+
+# The stock binary's abort shows reliably with a small, fixed environment (it
+# depends on the heap layout, which the environment's size shifts).
+MINIMAL_ENV = {"PATH": "/usr/bin:/bin"}
+
+
+def _aborted(p) -> bool:
+    return p.returncode == -signal.SIGABRT and "free(): corrupted unsorted chunks" in p.stderr
+
+
+def test_exit_is_clean_where_the_stock_binary_aborts(host, capsys):
+    """pythonfmu 0.7.0's binary writes into freed memory at exit: its global
+    shared_ptr<PyState> is destroyed by an exit handler, then its library
+    destructor finalizePythonInterpreter() resets that same, already destroyed
+    shared_ptr and decrements the use count inside the freed block. glibc
+    notices when a later destructor frees memory (numpy's libgfortran):
+    "free(): corrupted unsorted chunks", SIGABRT. Ours has no destructor."""
+    args = ["--keep", *_experiment(host, "Satellite", 2, 0.1, 0.2)]
+    stock_args = ["--keep", *_experiment(host, "Satellite", 2, 0.1, 0.2, which="stock_dir")]
+    n = 10
+    with ThreadPoolExecutor(2) as ex:
+        ours = list(ex.map(lambda _: _host(host, *args, base_env=MINIMAL_ENV), range(n)))
+        stock = list(ex.map(lambda _: _host(host, *stock_args, base_env=MINIMAL_ENV), range(n)))
+    aborts = sum(map(_aborted, stock))
+    with capsys.disabled():
+        print(f"\nSatellite, LD_PRELOAD, exit: ours {sum(p.returncode == 0 for p in ours)}/{n} "
+              f"clean; stock pythonfmu binary {aborts}/{n} aborted "
+              f"(return codes {sorted({p.returncode for p in stock})})")
+    assert all(p.returncode == 0 for p in ours), [p.stderr[-1000:] for p in ours if p.returncode]
+    # same results before exit: the difference is only the exit path
+    assert _rows(ours[0].stdout, "Satellite") == _rows(stock[0].stdout, "Satellite")
+    if aborts == 0:
+        pytest.skip("the stock binary did not abort on this machine (the corruption is "
+                    "only detected for some heap layouts)")
+
+
+def test_stock_binary_cannot_instantiate_twice(host, capsys):
+    """With the stock binary the second fmi2Instantiate of Satellite in one
+    process fails: seen "'int' object is not callable" from its initialize
+    call (fmi2Instantiate returns NULL), or with other builds a SIGSEGV in its
+    model class lookup; the Python objects it touches have been corrupted.
+    Ours runs the 100 x loop above. Shown for contrast; fails only if ours fails."""
+    ours = _host(host, "--loops", "3", *_experiment(host, "Satellite", 1, 0.01, 0.01))
+    stock = _host(host, "--log", "--loops", "3",
+                  *_experiment(host, "Satellite", 1, 0.01, 0.01, which="stock_dir"))
+    why = " | ".join(stock.stderr.strip().splitlines()[-3:])[-300:]
+    if stock.returncode < 0:
+        why += f" ({signal.Signals(-stock.returncode).name})"
+    with capsys.disabled():
+        print(f"\nSatellite, 3 x instantiate in one process: ours exit {ours.returncode}, "
+              f"stock exit {stock.returncode} after {len(_rows(stock.stdout, 'Satellite'))} "
+              f"cycle(s): {why}")
+    assert ours.returncode == 0, ours.stderr[-2000:]
+    assert len(_rows(ours.stdout, "Satellite")) == 3
+    if stock.returncode == 0:
+        pytest.skip("the stock binary instantiated Satellite three times on this machine")
+
+
+# --------------------------------------------------------------------------- cost
+
+
+def test_per_call_cost(host, capsys):
+    """Prints us per fmi2DoStep + fmi2GetReal (all Real outputs), h = 1 ms. Not asserted."""
+    n = {"Satellite": 2000, "Spinner": 500}
+    args = ["--steps", "0", "--h", "0.001"]
+    for name in CASES:
+        f = host["fmus"][name]
+        args += ["--tol", f["tol"], "--bench", str(n[name]), *f["args"], f["dir"]]
+    with ThreadPoolExecutor(2) as ex:
+        ref = ex.submit(_fmpy, [{"kind": "bench", "fmu": str(host["fmus"][k]["fmu"]),
+                                 "start": CASES[k], "h": 0.001, "n": n[k]} for k in CASES])
+        proc = _host(host, *args)
+        ref = dict(zip(CASES, ref.result()))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    c_us = dict(re.findall(r"^bench (\w+) .*us_per_call=([\d.]+)$", proc.stdout, re.M))
+    with capsys.disabled():
+        print("\nus per fmi2DoStep(1 ms) + fmi2GetReal(all Real outputs)   C host     fmpy")
+        for name in CASES:
+            print(f"  {name:<10} ({len(host['fmus'][name]['outputs'])} outputs, n = {n[name]})"
+                  f"{float(c_us[name]):22.1f} {ref[name]['us_per_call']:8.1f}")
+    assert set(c_us) == set(CASES)
