@@ -9,15 +9,28 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-plt.rcParams.update({"font.size": 11, "axes.grid": True, "grid.alpha": 0.3,
-                     "figure.dpi": 100, "savefig.bbox": "tight", "legend.fontsize": 9})
+# the report's look, applied per figure (plt.rc_context) so importing this module changes
+# nothing for other matplotlib users in the process
+STYLE = {"font.size": 11, "axes.grid": True, "grid.alpha": 0.3, "figure.dpi": 100,
+         "legend.fontsize": 9}
 COMPONENTS = ("x", "y", "z")
 CASE_STYLES = ({"color": "tab:blue", "ls": "-"}, {"color": "tab:red", "ls": "--"})
 
 
+def styled(fn):
+    """Run a figure function under the report's style."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with plt.rc_context(STYLE):
+            return fn(*args, **kwargs)
+    return wrapper
+
+
 def save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -33,6 +46,7 @@ def equal_3d(ax, points, pad=0.05):
     ax.set_box_aspect((1, 1, 1))
 
 
+@styled
 def omega_components(cases, path):
     """Body-frame omega components of every case, one panel per component."""
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
@@ -47,6 +61,7 @@ def omega_components(cases, path):
     return save(fig, path)
 
 
+@styled
 def omega_body_path(cases, axis, path):
     """Path of omega in the body frame: a point for the plain cube, a cone about the diagonal."""
     fig = plt.figure(figsize=(7.5, 7))
@@ -77,6 +92,7 @@ def omega_body_path(cases, axis, path):
     return save(fig, path)
 
 
+@styled
 def invariants(cases, path):
     """Relative drift of T_rot and of the inertial spin angular momentum."""
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
@@ -96,6 +112,7 @@ def invariants(cases, path):
     return save(fig, path)
 
 
+@styled
 def attitude_difference(t, angle, path):
     fig, ax = plt.subplots(figsize=(9, 3.8))
     ax.plot(t, np.degrees(angle), color="tab:purple")
@@ -105,6 +122,7 @@ def attitude_difference(t, angle, path):
     return save(fig, path)
 
 
+@styled
 def center_offset(case, path):
     """Geometric center of the cube relative to the center of mass, inertial frame."""
     d = case["r_center"] - case["r"]
@@ -128,6 +146,7 @@ def center_offset(case, path):
     return save(fig, path)
 
 
+@styled
 def orbit(t, r, R_earth, path, title):
     """One orbit around the Earth (to scale) in 3D and in the orbit plane."""
     fig = plt.figure(figsize=(13.5, 6))
@@ -160,6 +179,7 @@ def orbit(t, r, R_earth, path, title):
     return save(fig, path)
 
 
+@styled
 def spinner_angles(runs, path):
     """theta(t) and psi(t) of every spin rate."""
     fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
@@ -176,6 +196,7 @@ def spinner_angles(runs, path):
     return save(fig, path)
 
 
+@styled
 def spinner_paths(runs, L, path):
     """Path of the disk center on its sphere of radius L, one 3D panel per spin rate."""
     n = len(runs)

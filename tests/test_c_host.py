@@ -138,7 +138,7 @@ def host(tmp_path_factory, satellite_fmu, spinner_fmu):
     return {"exe": exe, "env": host_env.environment(), "fmus": fmus}
 
 
-def _host(host, *args, dlopen=False, base_env=None, timeout=600):
+def _host(host, *args, dlopen=False, base_env=None, timeout=120):
     cmd = [host["exe"]] + (["--libpython", host["env"]["LD_PRELOAD"]] if dlopen else []) + list(args)
     return _run(cmd, env=host_env.host_process_env(host["env"], dlopen=dlopen, base=base_env),
                 timeout=timeout)
@@ -285,8 +285,15 @@ def test_stock_binary_cannot_instantiate_twice(host, capsys):
     model class lookup; the Python objects it touches have been corrupted.
     Ours runs the 100 x loop above. Shown for contrast; fails only if ours fails."""
     ours = _host(host, "--loops", "3", *_experiment(host, "Satellite", 1, 0.01, 0.01))
-    stock = _host(host, "--log", "--loops", "3",
-                  *_experiment(host, "Satellite", 1, 0.01, 0.01, which="stock_dir"))
+    try:
+        stock = _host(host, "--log", "--loops", "3",
+                      *_experiment(host, "Satellite", 1, 0.01, 0.01, which="stock_dir"), timeout=60)
+    except subprocess.TimeoutExpired:
+        # a third failure mode of the stock binary, seen here too: it spins forever
+        assert ours.returncode == 0, ours.stderr[-2000:]
+        with capsys.disabled():
+            print("\nSatellite, 3 x instantiate in one process: stock binary hung (killed after 60 s)")
+        return
     why = " | ".join(stock.stderr.strip().splitlines()[-3:])[-300:]
     if stock.returncode < 0:
         why += f" ({signal.Signals(-stock.returncode).name})"

@@ -165,14 +165,15 @@ def test_radial_fall_from_rest_stops_at_impact(satellite_fmu):
     assert "hit the Earth" in log.text() and f"{t_fall:.3f}"[:6] in log.text()
 
 
-def test_rotation_stays_on_so3_and_does_not_depend_on_the_communication_step(satellite_fmu):
-    start = {"m0": 0.1}
+@pytest.mark.parametrize("integrator, stop", [(0, 30.0), (1, 10.0)], ids=["exact", "rk"])
+def test_rotation_stays_on_so3_and_does_not_depend_on_the_communication_step(satellite_fmu, integrator, stop):
+    start = {"m0": 0.1, "integrator": integrator}
     tol = 1e-10
-    runs = {dt: simulate(satellite_fmu, 30.0, dt, start=start) for dt in (1e-3, 0.1, 10.0)}
+    runs = {dt: simulate(satellite_fmu, stop, dt, start=start) for dt in (1e-3, 0.1, 10.0 if stop > 10 else 5.0)}
     for res in runs.values():
         assert np.max(res["R_orth_err"]) <= 1e-12
         assert np.allclose([np.linalg.det(Ri) for Ri in mat(res, "R")], 1.0, atol=1e-14, rtol=0)
-    ref = runs[10.0]
+    ref = runs[max(runs)]
     for dt, res in runs.items():
         idx = [int(round(t / dt)) for t in ref["time"]]
         assert np.allclose(res["time"][idx], ref["time"])

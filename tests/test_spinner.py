@@ -131,9 +131,11 @@ def test_fast_top_precesses_at_the_gyroscopic_rate(spinner_fmu):
     assert abs(m["theta_max"] - m["theta_min"]) < math.radians(1)
 
 
-def test_communication_step_independence(spinner_fmu):
+@pytest.mark.parametrize("integrator", [0, 1], ids=["exact", "rk"])
+def test_communication_step_independence(spinner_fmu, integrator):
     tol = 1e-10
-    runs = {dt: simulate(spinner_fmu, 10.0, dt, start={"omega0": 4 * math.pi}) for dt in (1e-3, 0.1, 5.0)}
+    runs = {dt: simulate(spinner_fmu, 10.0, dt, start={"omega0": 4 * math.pi, "integrator": integrator})
+            for dt in (1e-3, 0.1, 5.0)}
     ref = runs[5.0]
     for dt, res in runs.items():
         idx = [int(round(t / dt)) for t in ref["time"]]

@@ -26,40 +26,41 @@ class DegenerateTop(ValueError):
     """Initial conditions where these formulas lose accuracy (the caller integrates instead)."""
 
 
-def _cubic_roots(be, a, b, al, u0, at_rest):
-    """Roots u1 <= u2 <= 1 <= u3 of f(u) = (al - be u)(1 - u^2) - (b - a u)^2, accurately.
+def _turning_points(be, a, kappa, psidot_s2, s0, u0, udot0_sq):
+    """(u1 - u0, u2 - u0, u3 - u0): the roots of f(u) = (al - be u)(1 - u^2) - (b - a u)^2,
+    measured from u0 = cos(theta0).
 
-    f(1) = -(b - a)^2 <= 0 and f(+inf) = +inf, so the largest root is >= 1: find it
-    by Newton from the right, deflate, and solve the quadratic without cancellation.
+    f is expanded about u0 with coefficients taken straight from the initial rates
+    (kappa = al - be u0 = thetadot0^2 + psidot0^2 s0^2, b - a u0 = psidot0 s0^2,
+    f(u0) = udot0^2), so turning points close to u0 keep their full precision; the
+    coefficients in powers of u would lose half the digits of a fast top's tiny
+    nutation (a near-double root) and its precession rate with them.
+    f(u0 + x) = be x^3 + c2 x^2 + c1 x + c0.
     """
-    c3, c2, c1, c0 = be, -(al + a * a), 2.0 * a * b - be, al - b * b
+    c2 = 2.0 * be * u0 - kappa - a * a
+    c1 = -be * s0 * s0 - 2.0 * u0 * kappa + 2.0 * a * psidot_s2
+    c0 = udot0_sq
 
-    def f(u):
-        return ((c3 * u + c2) * u + c1) * u + c0
+    def f(x):
+        return ((be * x + c2) * x + c1) * x + c0
 
-    def df(u):
-        return (3.0 * c3 * u + 2.0 * c2) * u + c1
+    def df(x):
+        return (3.0 * be * x + 2.0 * c2) * x + c1
 
-    u3 = max(1.0, 1.0 + abs(c2 / c3) + abs(c1 / c3) + abs(c0 / c3))    # above every root
-    for _ in range(200):
-        step = f(u3) / df(u3)
-        u3 -= step
-        if abs(step) <= 1e-16 * max(1.0, abs(u3)):
+    # the largest root lies beyond 1 - u0 (f(1) <= 0); Newton from above every root
+    x3 = max(1.0 - u0, 0.0) + 1.0 + abs(c2 / be) + abs(c1 / be) + abs(c0 / be)
+    for _ in range(400):
+        step = f(x3) / df(x3)
+        x3 -= step
+        if abs(step) <= 1e-16 * abs(x3):
             break
-    # f(u) = c3 (u - u3)(u^2 + p u + q)
-    p = c2 / c3 + u3
-    q = c1 / c3 + p * u3
+    # x^2 + p x + q = f / (be (x - x3)), from Vieta's relations that avoid cancellation
+    q = -c0 / (be * x3)
+    p = (q - c1 / be) / x3
     disc = max(p * p - 4.0 * q, 0.0)
-    root = -0.5 * (p + math.copysign(math.sqrt(disc), p))
-    r1, r2 = (root, q / root) if root != 0.0 else (0.0, -p)
-    u1, u2 = min(r1, r2), max(r1, r2)
-    if at_rest:
-        # u0 is then exactly a turning point: the one it is closer to
-        if abs(u0 - u2) <= abs(u0 - u1):
-            u2 = u0
-        else:
-            u1 = u0
-    return max(u1, -1.0), min(u2, 1.0), u3
+    w = -0.5 * (p + math.copysign(math.sqrt(disc), p))
+    r1, r2 = (w, q / w) if w != 0.0 else (0.0, -p)
+    return min(r1, r2), max(r1, r2), x3
 
 
 class LagrangeTopFlow:
@@ -77,18 +78,21 @@ class LagrangeTopFlow:
         if s0 < 1e-4:
             raise DegenerateTop("axis within 1e-4 rad of the vertical: Euler angles are singular there")
         a = I3 * omega3 / I1
-        b = psidot0 * s0 * s0 + a * u0
+        psidot_s2 = psidot0 * s0 * s0
+        b = psidot_s2 + a * u0
         be = 2.0 * mgL / I1
-        al = thetadot0 ** 2 + (psidot0 * s0) ** 2 + be * u0
+        kappa = thetadot0 ** 2 + psidot0 * psidot_s2
         self.a, self.b = a, b
-        u1, u2, u3 = _cubic_roots(be, a, b, al, u0, thetadot0 == 0.0)
+        x1, x2, x3 = _turning_points(be, a, kappa, psidot_s2, s0, u0, (s0 * thetadot0) ** 2)
+        x1, x2 = max(x1, -1.0 - u0), min(x2, 1.0 - u0)
+        u1, u2 = u0 + x1, u0 + x2
         if not (1.0 - u2 > 1e-6 and 1.0 + u1 > 1e-6):
             raise DegenerateTop("the axis comes within 1e-3 rad of a vertical")
-        self.u1, self.delta = u1, u2 - u1
-        self.k2 = self.delta / (u3 - u1)
-        self.lam = 0.5 * math.sqrt(be * (u3 - u1))
+        self.u1, self.delta = u1, x2 - x1
+        self.k2 = self.delta / (x3 - x1)
+        self.lam = 0.5 * math.sqrt(be * (x3 - x1))
         # tau0: the phase with u(tau0) = u0 and the sign of u' = -sin(theta) theta'
-        x = 0.0 if self.delta == 0.0 else min(1.0, max(0.0, (u0 - u1) / self.delta))
+        x = 0.0 if self.delta == 0.0 else min(1.0, max(0.0, -x1 / self.delta))
         tau0 = ellip_f(math.asin(math.sqrt(x)), self.k2)
         self.tau0 = -tau0 if -s0 * thetadot0 < 0.0 else tau0
         # partial fractions: 1/(1 - u) = 1/((1 - u1)(1 - n1 sn^2)), 1/(1 + u) likewise with n2
