@@ -199,10 +199,9 @@ def test_scenario_writes_csv_and_png(satellite_fmu, tmp_path):
 
 # --- FMI initialization and the fmpy container FMU ----------------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="TableSlave (rigidfmu/fmi/slave.py) computes the outputs only "
-                   "at fmi2ExitInitializationMode; FMI 2.0 lets a master read the InitialUnknowns "
-                   "in Initialization Mode (fmpy's container FMU does), and gets omega = 0 there")
 def test_satellite_reports_omega0_in_initialization_mode(satellite_fmu):
+    # FMI 2.0 lets a master read the InitialUnknowns in Initialization Mode (fmpy's container
+    # FMU does, to exchange values before the first step)
     sat = cosim.Slave(satellite_fmu, "satellite", cosim.runner.Log())
     try:
         sat.inst.setupExperiment(startTime=0.0)

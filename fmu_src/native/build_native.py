@@ -58,6 +58,9 @@ def compile_wrapper(dest: Path) -> Path:
     cmd = [
         cc, "-O2", "-shared", "-fPIC", "-std=gnu11", "-pthread",
         "-fvisibility=hidden",  # export only the FMI functions (FMI2_Export)
+        # no path of the build machine in the binary (CPython's inline asserts name their headers)
+        f"-ffile-prefix-map={HERE}=native", f"-ffile-prefix-map={py_inc}=python",
+        f"-ffile-prefix-map={_fmi_include_dir()}=fmi2",
         "-Wall", "-Wextra", "-Wno-unused-parameter",
         f"-I{_fmi_include_dir()}", f"-I{py_inc}",
         str(SOURCE), "-o", str(tmp), "-lm",

@@ -48,6 +48,34 @@ _MAX_ANGLE = 1.0
 LOCAL_ERROR_FRACTION = 0.01
 
 
+class StepBudgetExceeded(FloatingPointError):
+    """``advance`` needs (``estimate``, nothing done) or took more steps than ``max_steps``.
+
+    ``t_reached``: the time of the state left behind (the start time if nothing was done)."""
+
+    def __init__(self, msg: str, t_reached: float, estimate: float | None = None, reason: str = ""):
+        super().__init__(msg)
+        self.t_reached, self.estimate, self.reason = t_reached, estimate, reason
+
+
+def check_step_budget(estimate: float, max_steps: int | None, t: float, dt: float, rate: float,
+                      tol: float):
+    """Raise StepBudgetExceeded before any work if ``estimate`` steps exceed ``max_steps``."""
+    if max_steps is not None and estimate > max_steps:
+        raise StepBudgetExceeded(
+            f"about {estimate:.3g} internal steps needed, more than {max_steps}", t, estimate,
+            f"internal steps of about {dt / estimate:.2g} s, set by the error control at the "
+            f"tolerance {tol:g} and by the spin of {rate:.3g} rad/s (at most 1 rad per step)")
+
+
+def _opt_list(a):
+    return None if a is None else np.asarray(a, dtype=float).tolist()
+
+
+def _opt_array(a):
+    return None if a is None else np.array(a, dtype=float)
+
+
 class LieDP45:
     """Adaptive DP5(4)-RKMK integrator for a state ``(x, R)``, ``x`` in R^n, ``R`` in SO(3).
 
@@ -75,6 +103,30 @@ class LieDP45:
     def invalidate(self):
         """Forget the cached derivative, e.g. because an input changed."""
         self._f0 = None
+
+    # --- snapshot (FMU state): everything but the right-hand sides, plain JSON-able values ---
+    _STATE = ("t", "x", "q", "h", "_f0", "n_steps", "n_rejected", "n_rhs", "rtol", "h_max")
+
+    def get_state(self) -> dict:
+        return {"t": self.t, "x": self.x.tolist(), "q": self.q.tolist(), "h": self.h,
+                "_f0": _opt_list(self._f0), "n_steps": self.n_steps,
+                "n_rejected": self.n_rejected, "n_rhs": self.n_rhs, "rtol": self.rtol,
+                "h_max": self.h_max}
+
+    def set_state(self, s: dict):
+        self.t, self.x, self.q = float(s["t"]), np.array(s["x"], dtype=float), np.array(s["q"], dtype=float)
+        self.h = None if s["h"] is None else float(s["h"])
+        self._f0 = _opt_array(s["_f0"])
+        self.n_steps, self.n_rejected, self.n_rhs = int(s["n_steps"]), int(s["n_rejected"]), int(s["n_rhs"])
+        self.rtol, self.h_max = float(s["rtol"]), float(s["h_max"])
+
+    def steps_estimate(self, dt: float, h_hint: float) -> float:
+        """About how many steps :meth:`advance` needs for ``dt`` at the current step size and spin."""
+        w = self.omega(self.x)
+        rate = math.sqrt(float(w @ w))
+        h = min(self.h if self.h is not None else h_hint, self.h_max,
+                _MAX_ANGLE / rate if rate > 0.0 else math.inf)
+        return dt / h if h > 0.0 else math.inf
 
     @property
     def R(self) -> np.ndarray:
@@ -114,16 +166,25 @@ class LieDP45:
         self.x, self.q, self._f0 = x_new, q_new, f_new
         self.n_steps += 1
 
-    def advance(self, t_end: float, h_hint: float, event=None, on_step=None) -> bool:
+    def advance(self, t_end: float, h_hint: float, event=None, on_step=None,
+                max_steps: int | None = None) -> bool:
         """Integrate to ``t_end``. Returns False if ``event`` stopped it earlier.
 
         ``event(t, x, q) -> g`` signals an event when ``g`` becomes <= 0; the
         integrator then stops exactly (to 1e-12 of the step) at that time.
-        ``on_step()`` is called after every accepted step.
+        ``on_step()`` is called after every accepted step. More than ``max_steps``
+        step attempts raise :class:`StepBudgetExceeded` (the state is then the
+        last accepted step, short of ``t_end``).
         """
         if self.h is None:
             self.h = min(h_hint, self.h_max)
+        attempts = 0
         while self.t < t_end:
+            attempts += 1
+            if max_steps is not None and attempts > max_steps:
+                raise StepBudgetExceeded(
+                    f"{max_steps} internal steps reached only t = {self.t!r} s of t = {t_end!r} s",
+                    self.t)
             remaining = t_end - self.t
             w = self.omega(self.x)
             rate = math.sqrt(float(w @ w))
@@ -219,6 +280,20 @@ def kepler_flow(r0, v0, mu: float, dt: float):
         chi = sqmu * alpha * dt
     else:
         chi = sqmu * abs(dt) / rn * (1.0 if dt > 0 else -1.0)
+        if alpha < 0.0:
+            # hyperbola: chi grows like sqrt(-a) ln(t), so the linear guess above overflows the
+            # Stumpff functions (cosh) after a few days; use the asymptotic guess (Vallado,
+            # *Fundamentals of Astrodynamics and Applications*, 4th ed., alg. 8) where it is
+            # defined, i.e. not too close to a parabola
+            a = 1.0 / alpha
+            sgn = 1.0 if dt > 0 else -1.0
+            den = sig * sqmu + sgn * math.sqrt(-mu * a) * (1.0 - rn * alpha)
+            arg = -2.0 * mu * alpha * dt / den if den != 0.0 else 0.0
+            if arg > 1.0 and math.isfinite(arg):
+                guess = sgn * math.sqrt(-a) * math.log(arg)
+                if abs(guess) < abs(chi):
+                    chi = guess
+    converged = False
     for _ in range(100):
         z = alpha * chi * chi
         C, S = _stumpff(z)
@@ -231,11 +306,17 @@ def kepler_flow(r0, v0, mu: float, dt: float):
         delta = n * F / denom
         chi -= delta
         if abs(delta) <= 1e-15 * max(1.0, abs(chi)):
+            converged = True
             break
+    if not (converged or abs(delta) <= 1e-12 * max(1.0, abs(chi))) or not math.isfinite(chi):
+        raise FloatingPointError(f"the Kepler equation did not converge for dt = {dt!r} s "
+                                 f"(1/a = {alpha!r} 1/m, |r0| = {rn!r} m)")
     z = alpha * chi * chi
     C, S = _stumpff(z)
     f = 1.0 - chi * chi / rn * C
-    g = dt - chi ** 3 * S / sqmu
+    # = dt - chi^3 S / sqrt(mu) by the Kepler equation, without that difference: for long arcs of
+    # near-parabolic orbits it cancelled to 1e-9 relative errors in energy and angular momentum
+    g = (sig * chi * chi * C + rn * chi * (1.0 - z * S)) / sqmu
     r = f * r0 + g * v0
     r_n = math.sqrt(float(r @ r))
     fdot = sqmu / (r_n * rn) * (z * S - 1.0) * chi

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import inertia
-from .integrators import LieDP45, kepler_flow
+from .integrators import LieDP45, check_step_budget, kepler_flow
 from .so3 import cross, quat_to_rot, rot_to_quat
 from .theory import AxisymmetricFreeBody
 
@@ -120,6 +120,7 @@ class SatelliteDynamics:
         w0 = np.array(omega0, dtype=float)
         self._rot = LieDP45(self._rhs_rot, lambda x: x, self._scale_rot, tol, t0, w0, q0)
         self._all = None   # coupled integrator, created when needed
+        self.max_steps = None      # internal steps allowed per advance() (None: no limit)
 
     # --- right-hand sides -------------------------------------------------------------------
     def gravity_gradient_torque(self, r, R) -> np.ndarray:
@@ -180,10 +181,17 @@ class SatelliteDynamics:
         if self._epoch_rp > Re * (1.0 + 1e-12):
             return None            # the whole conic stays above the surface
         period = self._orbit_period()
-        chunk = period / 8.0 if math.isfinite(period) else (t_b - t_a)
-        t0 = t_a
-        while t0 < t_b:
-            t1 = min(t_b, t0 + chunk)
+        # a closed conic repeats itself: no impact within one revolution means none ever,
+        # so the search covers at most one period, in at most 8 chunks (bounded work for
+        # any step length)
+        if math.isfinite(period):
+            t_b, chunk = min(t_b, t_a + period), period / 8.0
+            n_chunks = max(1, min(8, math.ceil((t_b - t_a) / chunk)))
+        else:
+            chunk, n_chunks = t_b - t_a, 1
+        for k in range(n_chunks):
+            t0 = t_a + k * chunk
+            t1 = t_b if k == n_chunks - 1 else t_a + (k + 1) * chunk
             r0, v0 = self.orbit_at(t0)
             r1, v1 = self.orbit_at(t1)
             t_hit_hi = None
@@ -208,7 +216,6 @@ class SatelliteDynamics:
                     if hi - lo <= 1e-12 * max(1.0, abs(hi)):
                         break
                 return hi
-            t0 = t1
         return None
 
     # --- stepping ---------------------------------------------------------------------------
@@ -236,18 +243,21 @@ class SatelliteDynamics:
             if self._free is None:
                 self._free = (rot.t, AxisymmetricFreeBody.from_inertia(self.J, rot.R, rot.x, 1e-12))
             t_ep, body = self._free
-            rot.t, rot.x, rot.q = t_stop, body.omega(t_stop - t_ep), rot_to_quat(body.R(t_stop - t_ep))
+            R, omega = body.state(t_stop - t_ep)
+            rot.t, rot.x, rot.q = t_stop, omega, rot_to_quat(R)
             rot.invalidate()
         else:
             self._free = None
-            rot.advance(t_stop, self._h_hint())
+            rot.advance(t_stop, self._h_hint(), max_steps=self.max_steps)
 
     def advance(self, t_end: float) -> bool:
         """Advance to ``t_end``; False if the satellite hit the Earth first (state frozen there)."""
         if self.impacted or t_end <= self.t:
             return not self.impacted
-        use_coupled = self.scheme == SCHEME_COUPLED or np.any(self.F_ext != 0.0)
-        if use_coupled:
+        if self.max_steps is not None:
+            check_step_budget(self.steps_estimate(t_end), self.max_steps, self.t, t_end - self.t,
+                              float(np.linalg.norm(self._rot.x)), self.tol)
+        if self._uses_coupled():
             return self._advance_coupled(t_end)
         t_hit = self._first_impact(self.t, t_end)
         t_stop = t_end if t_hit is None else t_hit
@@ -258,15 +268,32 @@ class SatelliteDynamics:
             self._mark_impact(t_hit)
         return t_hit is None
 
+    def _make_coupled(self, t, x, q) -> LieDP45:
+        return LieDP45(self._rhs_all, lambda x: x[6:9], self._scale_all, self.tol, t, x, q)
+
+    def _uses_coupled(self) -> bool:
+        return self.scheme == SCHEME_COUPLED or bool(np.any(self.F_ext != 0.0))
+
+    def steps_estimate(self, t_end: float) -> float:
+        """About how many internal steps advance(t_end) takes (0 where exact flows apply)."""
+        if self.impacted or t_end <= self.t:
+            return 0.0
+        if self._uses_coupled():
+            integ = self._all if self._all is not None and self._all.t == self.t else self._rot
+            return integ.steps_estimate(t_end - self.t, self._h_hint())
+        if self.scheme == SCHEME_SPLIT and self.axisymmetric and self._torque_free():
+            return 0.0
+        return self._rot.steps_estimate(t_end - self.t, self._h_hint())
+
     def _advance_coupled(self, t_end):
         rot = self._rot
         if self._all is None or self._all.t != self.t:
-            self._all = LieDP45(self._rhs_all, lambda x: x[6:9], self._scale_all, self.tol,
-                                self.t, np.concatenate((self.r, self.v, rot.x)), rot.q)
+            self._all = self._make_coupled(self.t, np.concatenate((self.r, self.v, rot.x)), rot.q)
             self._all.h = rot.h
         Re = self.p.R_earth
         ok = self._all.advance(t_end, self._h_hint(),
-                               event=lambda t, x, q: math.sqrt(float(x[:3] @ x[:3])) - Re)
+                               event=lambda t, x, q: math.sqrt(float(x[:3] @ x[:3])) - Re,
+                               max_steps=self.max_steps)
         x = self._all.x
         self.t = self._all.t
         self.r, self.v = x[0:3].copy(), x[3:6].copy()
@@ -283,6 +310,64 @@ class SatelliteDynamics:
     def _mark_impact(self, t):
         self.impacted = True
         self.t_impact = t
+
+    # --- snapshot (FMU state) ---------------------------------------------------------------
+    # Everything that changes while integrating, plus what the constructor needs to rebuild
+    # the rest (mass properties, inverse inertia, flags) bit for bit. Plain JSON-able values.
+    def get_state(self) -> dict:
+        p = self.p
+        t_ep, r_ep, v_ep = self._epoch
+        free = None
+        if self._free is not None:
+            t_f, b = self._free
+            free = {"t": t_f, "I1": b.I1, "I3": b.I3, "e": b.e.tolist(), "R0": b.R0.tolist(),
+                    "omega0": b.omega0.tolist()}
+        return {
+            "params": {"m": p.m, "l": p.l, "m0": p.m0, "corner": [int(c) for c in p.corner],
+                       "J_body": None if p.J_body is None else np.asarray(p.J_body, float).tolist(),
+                       "G": p.G, "M_earth": p.M_earth, "R_earth": p.R_earth,
+                       "gravity_gradient": bool(p.gravity_gradient)},
+            "tol": self.tol, "scheme": int(self.scheme),
+            "t": self.t, "r": self.r.tolist(), "v": self.v.tolist(),
+            "F_ext": self.F_ext.tolist(), "tau_ext": self.tau_ext.tolist(),
+            "impacted": bool(self.impacted), "t_impact": self.t_impact,
+            "epoch": {"t": t_ep, "r": r_ep.tolist(), "v": v_ep.tolist()},
+            "epoch_rp": self._epoch_rp, "free": free,
+            "rot": self._rot.get_state(),
+            "all": None if self._all is None else self._all.get_state(),
+        }
+
+    @classmethod
+    def from_state(cls, s: dict) -> "SatelliteDynamics":
+        pp = dict(s["params"])
+        pp["corner"] = tuple(int(c) for c in pp["corner"])
+        pp["J_body"] = None if pp["J_body"] is None else np.array(pp["J_body"], dtype=float)
+        rot = s["rot"]
+        d = cls(SatelliteParams(**pp), float(s["t"]), s["r"], s["v"], rot["q"], rot["x"],
+                tol=float(s["tol"]), scheme=int(s["scheme"]))
+        d.set_state(s)
+        return d
+
+    def set_state(self, s: dict):
+        """Restore a get_state() of a body with the same parameters (see from_state)."""
+        self.t = float(s["t"])
+        self.r, self.v = np.array(s["r"], dtype=float), np.array(s["v"], dtype=float)
+        self.F_ext, self.tau_ext = np.array(s["F_ext"], dtype=float), np.array(s["tau_ext"], dtype=float)
+        self.impacted, self.t_impact = bool(s["impacted"]), float(s["t_impact"])
+        ep = s["epoch"]
+        self._epoch = (float(ep["t"]), np.array(ep["r"], dtype=float), np.array(ep["v"], dtype=float))
+        self._epoch_rp = None if s["epoch_rp"] is None else float(s["epoch_rp"])
+        f = s["free"]
+        self._free = None if f is None else (float(f["t"]), AxisymmetricFreeBody(
+            float(f["I1"]), float(f["I3"]), np.array(f["e"], dtype=float),
+            np.array(f["R0"], dtype=float), np.array(f["omega0"], dtype=float)))
+        self._rot.set_state(s["rot"])
+        a = s["all"]
+        if a is None:
+            self._all = None
+        else:
+            self._all = self._make_coupled(float(a["t"]), a["x"], a["q"])
+            self._all.set_state(a)
 
     # --- outputs ----------------------------------------------------------------------------
     @property

@@ -88,6 +88,7 @@ class SpinnerDynamics:
         self.p = p
         self.scheme = scheme
         self._flow = None          # the exact flow in use, False if it does not apply here
+        self._flow_epoch = None    # (t, R, omega, psi) the flow was built from
         self.tol = tol
         self.J = p.J_o
         self.J_inv = np.linalg.inv(self.J)
@@ -132,12 +133,17 @@ class SpinnerDynamics:
             return None
         if self._flow is None:
             rot = self._rot
-            try:
-                self._flow = flow_from_state(J[0, 0], J[2, 2], self.mgL, rot.t, rot.R.tolist(),
-                                             rot.x.tolist(), self.psi)
-            except DegenerateTop:
-                self._flow = False
+            self._flow = self._make_flow((rot.t, rot.R.tolist(), rot.x.tolist(), self.psi))
         return self._flow or None
+
+    def _make_flow(self, epoch):
+        """The exact flow through epoch = (t, R, omega, psi), or False for a degenerate top."""
+        J = self.J
+        self._flow_epoch = epoch    # kept for the FMU state: the flow is rebuilt from it
+        try:
+            return flow_from_state(J[0, 0], J[2, 2], self.mgL, *epoch)
+        except DegenerateTop:
+            return False
 
     def advance(self, t_end: float):
         flow = self._exact_flow()
@@ -167,14 +173,20 @@ class SpinnerDynamics:
         p = self.p
         return {"params": {"m": p.m, "radius": p.radius, "L": p.L, "g": p.g,
                            "J_body": None if p.J_body is None else np.asarray(p.J_body, float).tolist()},
-                "tol": self.tol, "scale_floor": self._scale_floor, "t": self.t, "psi": self.psi,
-                "tau_ext": self.tau_ext.tolist(), "rot": self._rot.get_state()}
+                "tol": self.tol, "scheme": int(self.scheme), "scale_floor": self._scale_floor,
+                "t": self.t, "psi": self.psi, "tau_ext": self.tau_ext.tolist(),
+                "flow": None if self._flow is None else {
+                    "degenerate": self._flow is False, "t": self._flow_epoch[0],
+                    "R": self._flow_epoch[1], "omega": self._flow_epoch[2],
+                    "psi": self._flow_epoch[3]},
+                "rot": self._rot.get_state()}
 
     @classmethod
     def from_state(cls, s: dict) -> "SpinnerDynamics":
         pp = dict(s["params"])
         pp["J_body"] = None if pp["J_body"] is None else np.array(pp["J_body"], dtype=float)
-        d = cls(SpinnerParams(**pp), float(s["t"]), 0.0, 0.0, 0.0, tol=float(s["tol"]))
+        d = cls(SpinnerParams(**pp), float(s["t"]), 0.0, 0.0, 0.0, tol=float(s["tol"]),
+                scheme=int(s["scheme"]))
         d.set_state(s)
         return d
 
@@ -183,6 +195,15 @@ class SpinnerDynamics:
         self._scale_floor = float(s["scale_floor"])
         self.t, self.psi = float(s["t"]), float(s["psi"])
         self.tau_ext = np.array(s["tau_ext"], dtype=float)
+        f = s["flow"]
+        if f is None:
+            self._flow, self._flow_epoch = None, None
+        else:
+            epoch = (float(f["t"]), [[float(x) for x in row] for row in f["R"]],
+                     [float(x) for x in f["omega"]], float(f["psi"]))
+            self._flow = self._make_flow(epoch)
+            if self._flow is not False and f["degenerate"]:
+                raise ValueError("FMU state: the exact flow was degenerate when saved")
         self._rot.set_state(s["rot"])
 
     @property

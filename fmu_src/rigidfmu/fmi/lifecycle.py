@@ -80,14 +80,24 @@ class TableLifecycle:
                                f"{self.extreme_values_hint()}")
 
     EXTREME = (1e-100, 1e100)    # magnitudes named in failure messages as the likely cause
+    EXTREME_RATIO = 1e30         # ... and this far from the start value in the table
 
     def extreme_values_hint(self) -> str:
         """' (values of extreme magnitude: m = 1e+300)' for the parameters and inputs far outside
-        everyday ranges, to name the likely cause of an overflow; '' if there are none."""
+        everyday ranges or their start values, to name the likely cause of an overflow or a
+        breakdown; '' if there are none. Only failure messages carry it."""
         lo, hi = self.EXTREME
-        named = [f"{scalar} = {value!r}" for scalar, var, value in
-                 self.scalar_values(("parameter", "input"))
-                 if var.type == "Real" and value != 0.0 and not lo <= abs(value) <= hi]
+        named = []
+        for scalar, (var, idx) in self._rows.items():
+            if var.causality not in ("parameter", "input") or var.type != "Real":
+                continue
+            value = float(getattr(self, var.name)[idx] if idx else getattr(self, var.name))
+            start = abs(float(var.initial_value()[idx] if idx else var.initial_value()))
+            if value == 0.0 or not math.isfinite(value):
+                continue
+            far = start > 0.0 and not 1.0 / self.EXTREME_RATIO <= abs(value) / start <= self.EXTREME_RATIO
+            if far or not lo < abs(value) < hi:
+                named.append(f"{scalar} = {value!r}")
         return f" (values of extreme magnitude: {', '.join(named)})" if named else ""
 
     def check_usable_inertia(self, J, name: str, sources: str):

@@ -8,28 +8,48 @@ FMI-specific lives here, so the physics core never imports pythonfmu.
 """
 from __future__ import annotations
 
+import datetime
+import hashlib
+import json
 import math
-from xml.etree.ElementTree import Element, SubElement
+import os
+import uuid
+from xml.etree.ElementTree import Element, SubElement, tostring
+
+import numpy as np
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real
 
+from ..core.integrators import StepBudgetExceeded
+from .lifecycle import FmuError, TableLifecycle
 from .table import UNITS, Var, expand
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+_PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
+_DIMS = {"scalar": (), "vec3": (3,), "vec4": (4,), "mat3": (3, 3), "sym3": (3, 3)}
+
+# The bundled package is called rigidfmu_<hash of its sources> inside an FMU: FMU states and the
+# GUID name the build they belong to.
+BUILD = __name__.split(".")[0]
+STATE_FORMAT = 1
 
 
-class FmuError(ValueError):
-    """A refusal the user can act on: reported as fmi2Error with this text in the log."""
-    fmi_status = int(Fmi2Status.error)
+def _plain(value):
+    """A Python number for a numpy scalar, so messages read 0.125, not np.float64(0.125)."""
+    return value.item() if hasattr(value, "item") else value
 
 
-class TableSlave(Fmi2Slave):
+class FmuDiscard(FmuError):
+    """A communication step the FMU did not carry out: fmi2Discard (retry with a shorter step)."""
+    fmi_status = int(Fmi2Status.discard)
+
+
+class TableSlave(TableLifecycle, Fmi2Slave):
+    """FMI 2.0 adapter; the checks and hook calls it shares with FMI 3.0 are in TableLifecycle."""
     VARIABLES: tuple[Var, ...] = ()
-    DEFAULT_TOLERANCE = 1e-10
-    MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
     author = "rigid-body FMU team"
     license = "MIT"
     version = "0.1.0"
@@ -41,11 +61,23 @@ class TableSlave(Fmi2Slave):
         if experiment is not None:
             cls.default_experiment = DefaultExperiment(**experiment)
 
+    # Internal steps one fmi2DoStep may take (~0.3-0.9 ms each): bounds the time of a call. A
+    # longer step is discarded (fmi2Discard) with the step length that would be accepted.
+    MAX_INTERNAL_STEPS = 100_000
+    DYNAMICS = None              # the core class of ``self.dyn`` (get_state / from_state)
+    FEEDTHROUGH: dict = {}       # output row -> input rows it depends on within a step
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # pythonfmu draws a uuid1 (time + this machine's MAC address) per object; the GUID is
+        # derived from the model description's content instead, in to_xml
+        self.guid = None
         self.tolerance = self.DEFAULT_TOLERANCE
         self.time = 0.0
         self.initialized = False
+        self.discarded = False       # a step stopped half-way: only an FMU state restores it
+        self.dyn = None
+        self._initial_stale = True   # outputs not yet computed from the parameters set so far
         self._rows = {}
         for var in self.VARIABLES:
             setattr(self, var.name, var.initial_value())
@@ -57,51 +89,46 @@ class TableSlave(Fmi2Slave):
     def _scalar_variable(self, var: Var, scalar: str, idx: tuple):
         name = var.name
 
+        causality = var.causality
+
+        def writable():
+            if causality == "parameter" and self.initialized:
+                raise FmuError(f"{scalar} is a fixed parameter: it can only be set before "
+                               f"fmi2ExitInitializationMode (the model was built with "
+                               f"{scalar} = {_plain(getter())!r})")
+            if causality not in ("parameter", "input"):
+                raise FmuError(f"{scalar} is {'an' if causality[0] in 'aeiou' else 'a'} "
+                               f"{causality}: only parameters and inputs can be set")
+
         if not idx:
             def getter():
                 return getattr(self, name)
 
             def setter(value):
+                writable()
                 setattr(self, name, value)
         else:
             def getter():
                 return getattr(self, name)[idx]
 
             def setter(value):
+                writable()
                 arr = getattr(self, name)
                 arr[idx] = value
                 if var.shape == "sym3":
                     arr[idx[::-1]] = value
 
-        writable = var.causality in ("parameter", "input")
+        # every variable has a setter (which refuses outputs): pythonfmu would otherwise give
+        # scalar outputs such as E a plain setattr, and fail with a fatal TypeError on the others
         kwargs = dict(causality=getattr(Fmi2Causality, var.causality),
                       variability=getattr(Fmi2Variability, var.variability),
-                      description=var.description, getter=getter,
-                      setter=setter if writable else None)
+                      description=var.description, getter=getter, setter=setter)
         if var.causality == "calculatedParameter":
             kwargs["initial"] = Fmi2Initial.calculated
         return _TYPES[var.type](scalar, **kwargs)
 
-    def scalar_values(self, causalities):
-        """(scalar name, row, value) for every scalar of the given causalities."""
-        for scalar, (var, idx) in self._rows.items():
-            if var.causality in causalities:
-                value = getattr(self, var.name)
-                # .item(): plain Python numbers, so messages read "0", not "np.int64(0)"
-                yield scalar, var, (value[idx].item() if idx else value)
-
-    # --- model hooks ----------------------------------------------------------------------
-    def validate(self):
-        """Model-specific checks of the parameters; raise FmuError."""
-
-    def start(self, t0: float, tol: float):
-        raise NotImplementedError
-
-    def advance(self, t_end: float):
-        raise NotImplementedError
-
-    def update_outputs(self):
-        raise NotImplementedError
+    # scalar_values, the model hooks (validate, start, advance, update_outputs) and the checks
+    # come from TableLifecycle
 
     # --- FMI calls ------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -114,47 +141,193 @@ class TableSlave(Fmi2Slave):
         if not math.isfinite(self.time):
             raise FmuError(f"startTime = {start_time!r} is invalid: valid range is finite s")
 
-    def _check(self, causalities):
-        for scalar, var, value in self.scalar_values(causalities):
-            try:
-                var.check(scalar, value)
-            except ValueError as exc:
-                raise FmuError(str(exc)) from None
-
     def exit_initialization_mode(self):
-        self._check(("parameter", "input"))
-        self.validate()
-        try:
-            self.start(self.time, self.tolerance)
-        except ValueError as exc:
-            raise FmuError(str(exc)) from None
-        self.update_outputs()
-        self.initialized = True
+        self._initialize()
 
     def do_step(self, current_time, step_size):
-        if not self.initialized:
-            raise FmuError("fmi2DoStep is not allowed before fmi2ExitInitializationMode")
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            raise FmuError(f"communicationStepSize = {step_size!r} is invalid: valid range is > 0 s")
-        if abs(current_time - self.time) > 1e-9 * max(1.0, abs(self.time)):
-            raise FmuError(f"currentCommunicationPoint = {current_time!r} does not continue the "
-                           f"simulation, which is at t = {self.time!r} s")
+        self._require_initialized()
+        if self.discarded:
+            raise FmuDiscard("fmi2DoStep: the previous step was discarded half-way; restore an "
+                             "FMU state saved before it (fmi2SetFMUstate) or reset the FMU")
+        self._check_step_args(current_time, step_size)
         self._check(("input",))
         t_end = self.time + step_size
+        if self.dyn is not None:
+            self.dyn.max_steps = self.MAX_INTERNAL_STEPS
         try:
-            self.advance(t_end)
-        except (ValueError, FloatingPointError) as exc:
-            raise FmuError(f"integration failed in [{self.time!r}, {t_end!r}] s: {exc}") from None
+            self._advance(t_end)
+        except StepBudgetExceeded as exc:
+            raise self._too_long(step_size, exc) from None
         self.time = t_end
         self.update_outputs()
-        for scalar, _, value in self.scalar_values(("output",)):
-            if not math.isfinite(value):
-                raise FmuError(f"output {scalar} became {value!r} at t = {t_end!r} s; "
-                               f"the inputs or parameters leave the model's valid range")
+        self._check_finite(("output",), f"at t = {t_end!r} s")
         return True
+
+    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
+        n = self.MAX_INTERNAL_STEPS
+        advice = "(the results do not depend on the communication step)"
+        if exc.estimate is not None:
+            ok = step_size * n / exc.estimate
+            return FmuDiscard(
+                f"fmi2DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
+                f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
+                f"{n} one fmi2DoStep may take; nothing was computed: restore an FMU state "
+                f"(fmi2SetFMUstate) and use communication steps of at most {ok:.3g} s {advice}"
+                f"{self.extreme_values_hint()}")
+        self.discarded = True
+        done = exc.t_reached - self.time
+        limit = f"of at most {done:.3g} s" if done > 0.0 else "much shorter than that"
+        return FmuDiscard(
+            f"fmi2DoStep: a communication step of {step_size:g} s from t = {self.time!r} s took "
+            f"more than the {n} internal steps one fmi2DoStep may take and reached only "
+            f"t = {exc.t_reached!r} s; restore an FMU state saved before the step "
+            f"(fmi2SetFMUstate) and use communication steps {limit} {advice}"
+            f"{self.extreme_values_hint()}")
 
     def log_warning(self, msg: str):
         self.log(msg, status=Fmi2Status.warning)
+
+    # --- outputs in Initialization Mode ----------------------------------------------------
+    def _refresh_initial_outputs(self):
+        """Before fmi2ExitInitializationMode a master may read the outputs and calculated
+        parameters (the InitialUnknowns, FMI 2.0 sec. 3.2.3): compute them from the
+        parameters set so far. A parameter the model would refuse leaves them as they are;
+        fmi2ExitInitializationMode then refuses it with its message."""
+        if self.initialized or not self._initial_stale:
+            return
+        self._initial_stale = False
+        try:
+            self._check(("parameter", "input"))
+            self.validate()
+            self.start(self.time, self.tolerance)
+            self.update_outputs()
+        except (ValueError, ArithmeticError):
+            pass
+
+    # --- value access: a wrong value reference or type is the caller's error, not fatal -----
+    def _access_error(self, fn: str, vrs, kind: str) -> FmuError:
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                return FmuError(f"{fn}: valueReference {vr} does not exist (this FMU has 0 to "
+                                f"{len(self.vars) - 1})")
+            if type(var).__name__ != kind:
+                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is a "
+                                f"{type(var).__name__}, not a{'n' if kind[0] == 'I' else ''} {kind}")
+        return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
+
+    def get_real(self, vrs):
+        self._refresh_initial_outputs()
+        try:
+            return super().get_real(vrs)
+        except (KeyError, TypeError):
+            raise self._access_error("fmi2GetReal", vrs, "Real") from None
+
+    def get_integer(self, vrs):
+        self._refresh_initial_outputs()
+        try:
+            return super().get_integer(vrs)
+        except (KeyError, TypeError):
+            raise self._access_error("fmi2GetInteger", vrs, "Integer") from None
+
+    def get_boolean(self, vrs):
+        self._refresh_initial_outputs()
+        try:
+            return super().get_boolean(vrs)
+        except (KeyError, TypeError):
+            raise self._access_error("fmi2GetBoolean", vrs, "Boolean") from None
+
+    def get_string(self, vrs):
+        raise self._access_error("fmi2GetString", vrs, "String")
+
+    def set_real(self, vrs, values):
+        self._initial_stale = True
+        try:
+            super().set_real(vrs, values)
+        except (KeyError, TypeError):
+            raise self._access_error("fmi2SetReal", vrs, "Real") from None
+
+    def set_integer(self, vrs, values):
+        self._initial_stale = True
+        try:
+            super().set_integer(vrs, values)
+        except (KeyError, TypeError):
+            raise self._access_error("fmi2SetInteger", vrs, "Integer") from None
+
+    def set_boolean(self, vrs, values):
+        self._initial_stale = True
+        try:
+            super().set_boolean(vrs, values)
+        except (KeyError, TypeError):
+            raise self._access_error("fmi2SetBoolean", vrs, "Boolean") from None
+
+    def set_string(self, vrs, values):
+        raise self._access_error("fmi2SetString", vrs, "String")
+
+    # --- FMU state ------------------------------------------------------------------------
+    # The whole state as plain JSON values: the clock, every variable of the table, the flags
+    # and the physics core object's own snapshot (integrator state, step size, FSAL cache,
+    # counters, epochs, ...). fmi2GetFMUstate keeps this dict; serialising is JSON with
+    # sorted keys and repr floats, so it is deterministic and every float round-trips exactly.
+    def _get_fmu_state(self) -> dict:
+        values = {}
+        for var in self.VARIABLES:
+            v = getattr(self, var.name)
+            values[var.name] = (_PY_TYPES[var.type](v) if var.shape == "scalar"
+                                else np.asarray(v, dtype=_PY_TYPES[var.type]).tolist())
+        return {"format": STATE_FORMAT, "model": type(self).__name__, "build": BUILD,
+                "time": float(self.time), "tolerance": float(self.tolerance),
+                "initialized": bool(self.initialized), "discarded": bool(self.discarded),
+                "values": values, "dyn": None if self.dyn is None else self.dyn.get_state()}
+
+    def _set_fmu_state(self, state):
+        name = type(self).__name__
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise FmuError(f"fmi2SetFMUstate: not an FMU state of the {name} FMU")
+        if state.get("model") != name:
+            raise FmuError(f"fmi2SetFMUstate: the state belongs to the {state.get('model')} FMU, "
+                           f"not to {name}")
+        if state.get("build") != BUILD:
+            raise FmuError(f"fmi2SetFMUstate: the state was saved by another build of the FMU "
+                           f"({state.get('build')}; this is {BUILD}): FMU states are only valid "
+                           f"for the FMU that saved them")
+        # build everything first, so a malformed state changes nothing
+        try:
+            values = {}
+            for var in self.VARIABLES:
+                v = state["values"][var.name]
+                if var.shape == "scalar":
+                    values[var.name] = _PY_TYPES[var.type](v)
+                else:
+                    dtype = int if var.type == "Integer" else float
+                    values[var.name] = np.array(v, dtype=dtype).reshape(_DIMS[var.shape])
+            dyn = state["dyn"]
+            if dyn is not None:
+                if self.DYNAMICS is None:
+                    raise ValueError(f"{name} has no physics core object to restore")
+                dyn = self.DYNAMICS.from_state(dyn)
+            flags = (float(state["time"]), float(state["tolerance"]), bool(state["initialized"]),
+                     bool(state["discarded"]))
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise FmuError(f"fmi2SetFMUstate: not a valid FMU state of the {name} FMU "
+                           f"({type(exc).__name__}: {exc})") from None
+        for attr, v in values.items():
+            setattr(self, attr, v)
+        self.dyn = dyn
+        self.time, self.tolerance, self.initialized, self.discarded = flags
+        self._initial_stale = True
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return json.dumps(state, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        try:
+            return json.loads(bytes(data).decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise FmuError(f"fmi2DeSerializeFMUstate: the bytes are not a serialized FMU state "
+                           f"of this FMU ({exc})") from None
 
     # --- model description ----------------------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:
@@ -186,13 +359,56 @@ class TableSlave(Fmi2Slave):
         structure = SubElement(root, "ModelStructure")
         outputs = SubElement(structure, "Outputs")
         initial = SubElement(structure, "InitialUnknowns")
-        for index, sv in enumerate(variables.findall("ScalarVariable"), start=1):
+        svs = variables.findall("ScalarVariable")
+        index_of = {sv.get("name"): i for i, sv in enumerate(svs, start=1)}
+        for index, sv in enumerate(svs, start=1):
             if sv.get("causality") == "output":
-                SubElement(outputs, "Unknown", index=str(index))
+                # the true dependencies: the inputs an output reads within the same step
+                # (FEEDTHROUGH); every other output is a function of the state alone
+                var, _ = rows[sv.get("name")]
+                deps = sorted(index_of[name] for inp in self.FEEDTHROUGH.get(var.name, ())
+                              for name, _ in expand(self._row(inp)))
+                SubElement(outputs, "Unknown", index=str(index),
+                           dependencies=" ".join(map(str, deps)))
             if sv.get("causality") in ("output", "calculatedParameter") and sv.get("initial") != "exact":
                 SubElement(initial, "Unknown", index=str(index))
         if len(outputs) == 0:
             structure.remove(outputs)
         if len(initial) == 0:
             structure.remove(initial)
+        self._stamp(root)
         return root
+
+    def _row(self, name: str) -> Var:
+        return next(v for v in self.VARIABLES if v.name == name)
+
+    def _stamp(self, root: Element):
+        """GUID from the content, date from SOURCE_DATE_EPOCH: rebuilds give the same XML.
+
+        The GUID is a name-based UUID of the model description itself (without GUID and date)
+        and of the bundled package's name, which carries a hash of every source file: it
+        changes exactly when the FMU's interface or code does. generationDateAndTime is
+        optional in FMI 2.0; it is written only when SOURCE_DATE_EPOCH (the reproducible-
+        builds convention) says which date to write."""
+        attrib = dict(root.attrib)
+        attrib.pop("generationDateAndTime", None)
+        attrib["guid"] = ""
+        root.attrib.clear()
+        root.attrib.update(attrib)
+        digest = hashlib.sha256(BUILD.encode() + b"\0" + tostring(root, "UTF-8")).hexdigest()
+        self.guid = uuid.uuid5(uuid.NAMESPACE_URL, f"urn:rigidfmu:{digest}")
+        attrib["guid"] = str(self.guid)
+        epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+        if epoch:
+            try:
+                date = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc)
+            except (ValueError, OverflowError, OSError):
+                raise ValueError(f"SOURCE_DATE_EPOCH = {epoch!r} is not a Unix time") from None
+            ordered = {}
+            for key, value in attrib.items():     # keep the date after generationTool
+                ordered[key] = value
+                if key == "generationTool":
+                    ordered["generationDateAndTime"] = date.isoformat(timespec="seconds")
+            attrib = ordered
+        root.attrib.clear()
+        root.attrib.update(attrib)

@@ -44,6 +44,8 @@ class DetumblerModel:
     EXPERIMENT = dict(start_time=0.0, stop_time=200.0, step_size=0.1,
                       tolerance=TableSlave.DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
+    # direct feedthrough: each tau[i] (and saturated) depends on all of omega[1..3]
+    FEEDTHROUGH = {"tau": ("omega",), "saturated": ("omega",)}
 
     def start(self, t0, tol):
         # stateless: nothing to integrate; the table's ranges already checked K and tau_max
@@ -73,13 +75,3 @@ class Detumbler(DetumblerModel, TableSlave):
         self.update_outputs()
         return super().get_boolean(vrs)
 
-    def to_xml(self, model_options=dict()):
-        # state the direct feedthrough in ModelStructure: every output depends on every input
-        # (with the saturation, each tau[i] depends on all of omega[1..3])
-        root = super().to_xml(model_options)
-        svs = root.find("ModelVariables").findall("ScalarVariable")
-        inputs = " ".join(str(i) for i, sv in enumerate(svs, start=1) if sv.get("causality") == "input")
-        outputs = root.find("ModelStructure/Outputs")
-        for unknown in outputs if outputs is not None else ():
-            unknown.attrib.setdefault("dependencies", inputs)
-        return root

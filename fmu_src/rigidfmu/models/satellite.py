@@ -6,12 +6,13 @@ the equations are in ``rigidfmu.core.satellite``.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
 from ..core import inertia
 from ..core.satellite import (SCHEME_COUPLED, SCHEME_SPLIT, SatelliteDynamics, SatelliteParams,
-                              circular_orbit_velocity)
+                              circular_orbit_velocity, mass_properties)
 from ..core.so3 import orthogonality_error, quat_normalize
 from ..fmi.slave import FmuError, TableSlave
 from ..fmi.table import Var
@@ -87,6 +88,7 @@ class SatelliteModel:
                    "mass, optional point mass on a corner (parallel-axis theorem)")
     EXPERIMENT = dict(start_time=0.0, stop_time=30.0, step_size=0.1, tolerance=TableSlave.DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
+    DYNAMICS = SatelliteDynamics          # self.dyn: restored from FMU states by its from_state
 
     def _params(self) -> SatelliteParams:
         return SatelliteParams(
@@ -102,16 +104,27 @@ class SatelliteModel:
             except inertia.InertiaError as exc:
                 raise FmuError(f"{exc}; valid: a symmetric positive definite tensor whose principal "
                                f"moments satisfy I1 + I2 >= I3") from None
+        mu = self.G * self.M_earth
+        if not (math.isfinite(mu) and mu >= sys.float_info.min):
+            raise FmuError(f"G * M_earth = {mu!r} m3/s2 (G = {self.G!r}, M_earth = {self.M_earth!r}) "
+                           f"is invalid: valid range is a finite product >= "
+                           f"{sys.float_info.min:.4g} m3/s2")
+        J_from = f"m = {self.m!r} kg, l = {self.l!r} m, m0 = {self.m0!r} kg"
+        if not self.inertia_from_geometry:
+            J_from += " and J_body"
+        self.check_usable_inertia(mass_properties(self._params()).J, "J_c", J_from)
         r0n = float(np.linalg.norm(self.r0))
         if not r0n > self.R_earth:
             raise FmuError(f"r0 = {self.r0.tolist()} is invalid: |r0| = {r0n:.6g} m must be > "
                            f"R_earth = {self.R_earth:.6g} m")
-        if not float(np.linalg.norm(self.q0)) > 0.0:
+        if not float(np.max(np.abs(self.q0))) > 0.0:
             raise FmuError(f"q0 = {self.q0.tolist()} is invalid: valid range is a non-zero quaternion")
 
     def start(self, t0, tol):
         p = self._params()
-        self.dyn = SatelliteDynamics(p, t0, self.r0, self.v0, quat_normalize(self.q0), self.omega0,
+        # scaled by its largest entry first, so q0 = (1e200, 0, 0, 0) or (1e-200, ...) normalise too
+        q0 = quat_normalize(self.q0 / float(np.max(np.abs(self.q0))))
+        self.dyn = SatelliteDynamics(p, t0, self.r0, self.v0, q0, self.omega0,
                                      tol=tol, scheme=int(self.integrator))
         mp = self.dyn.mp
         self.m_total, self.r_com, self.J_c = mp.m, mp.com.copy(), mp.J.copy()
