@@ -42,13 +42,22 @@ class TableLifecycle:
     MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
     FMI = "fmi2"
 
+    def _rows_of(self, causalities):
+        """[(scalar name, row, index)] of the given causalities, in value-reference order;
+        computed once per instance, as do_step asks for the same lists every step."""
+        cache = self.__dict__.setdefault("_rows_cache", {})
+        rows = cache.get(causalities)
+        if rows is None:
+            rows = cache[causalities] = [(scalar, var, idx) for scalar, (var, idx) in self._rows.items()
+                                         if var.causality in causalities]
+        return rows
+
     def scalar_values(self, causalities):
         """(scalar name, row, value) for every scalar of the given causalities."""
-        for scalar, (var, idx) in self._rows.items():
-            if var.causality in causalities:
-                value = getattr(self, var.name)
-                # .item(): plain Python numbers, so messages read "0", not "np.int64(0)"
-                yield scalar, var, (value[idx].item() if idx else value)
+        for scalar, var, idx in self._rows_of(causalities):
+            value = getattr(self, var.name)
+            # .item(): plain Python numbers, so messages read "0", not "np.int64(0)"
+            yield scalar, var, (value[idx].item() if idx else value)
 
     # --- model hooks ----------------------------------------------------------------------
     def validate(self):
@@ -72,6 +81,18 @@ class TableLifecycle:
                 raise FmuError(str(exc)) from None
 
     def _check_finite(self, causalities, when: str):
+        # fast path: a NaN or an infinity anywhere makes the sum of all Real values non-finite
+        cache = self.__dict__.setdefault("_real_names_cache", {})
+        names = cache.get(causalities)
+        if names is None:
+            names = cache[causalities] = list(dict.fromkeys(
+                var.name for _, var, _ in self._rows_of(causalities) if var.type == "Real"))
+        total = 0.0
+        for name in names:
+            value = getattr(self, name)
+            total += value if isinstance(value, float) else float(value.sum())
+        if math.isfinite(total):
+            return
         for scalar, var, value in self.scalar_values(causalities):
             if not math.isfinite(value):
                 value = value.item() if hasattr(value, "item") else value   # inf, not np.float64(inf)
