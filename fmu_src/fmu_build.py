@@ -129,18 +129,24 @@ def normalize_archive(fmu: Path) -> None:
         raise
 
 
+def _bundle_package(tmp: Path, digest: str) -> str:
+    """Copy the rigidfmu package into ``tmp`` under its hashed name; returns that name."""
+    package = f"rigidfmu_{digest}"
+    shutil.copytree(PACKAGE, tmp / package, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    return package
+
+
 def build_fmu(name: str, dest: Path = DEFAULT_DEST, wrapper: Path | None = None) -> Path:
     """Build ``dest/<name>.fmu`` and return its path; ``wrapper``: an already compiled native layer."""
     from pythonfmu.builder import FmuBuilder
 
     module = MODELS[name]
     digest = source_hash(name)
-    package = f"rigidfmu_{digest}"
     dest = Path(dest).resolve()
     dest.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
         tmp = Path(tmp)
-        shutil.copytree(PACKAGE, tmp / package, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        package = _bundle_package(tmp, digest)
         entry = tmp / f"{name.lower()}_{digest}.py"
         entry.write_text(ENTRY_TEMPLATE.format(name=name, package=package, module=module,
                                                requirements=requirement_names()))
@@ -189,12 +195,11 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR) -> Path:
     if name not in MODELS_FMI3:
         raise ValueError(f"no FMI 3.0 variant of {name}: there are {', '.join(MODELS_FMI3)}")
     digest = source_hash(f"{name}.fmi3")
-    package = f"rigidfmu_{digest}"
     dest = Path(dest).resolve()
     dest.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"build_fmi3_{name}_") as tmp:
         tmp = Path(tmp)
-        shutil.copytree(PACKAGE, tmp / package, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        package = _bundle_package(tmp, digest)
         # the mixins' modules also define the FMI 2.0 classes, so importing them imports
         # pythonfmu: bundle its Python sources (not its binaries), as pythonfmu3 bundles itself
         shim = tmp / "pythonfmu"

@@ -31,3 +31,16 @@ def satellite_fmu(build_dir) -> Path:
 @pytest.fixture(scope="session")
 def spinner_fmu(build_dir) -> Path:
     return build_dir / "Spinner.fmu"
+
+
+# one low-level instance of each FMU per test module (tests/test_fmu_state.py's Fmu driver)
+@pytest.fixture(scope="module")
+def sat(satellite_fmu):
+    from test_fmu_state import Fmu
+    return Fmu(satellite_fmu)
+
+
+@pytest.fixture(scope="module")
+def spin(spinner_fmu):
+    from test_fmu_state import Fmu
+    return Fmu(spinner_fmu)

@@ -98,14 +98,6 @@ def steps(fmu, inst, k0, n, dt, inputs=None):
     return out
 
 
-@pytest.fixture(scope="module")
-def sat(satellite_fmu):
-    return Fmu(satellite_fmu)
-
-
-@pytest.fixture(scope="module")
-def spin(spinner_fmu):
-    return Fmu(spinner_fmu)
 
 
 def vec(name, values):

@@ -52,14 +52,6 @@ PROPERTY = settings(derandomize=True, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-@pytest.fixture(scope="module")
-def sat(satellite_fmu):
-    return Fmu(satellite_fmu)
-
-
-@pytest.fixture(scope="module")
-def spin(spinner_fmu):
-    return Fmu(spinner_fmu)
 
 
 def run(fmu, start, stop, dt, tol=None, inputs=None):
