@@ -283,13 +283,19 @@ def target_growth(fmus, base_horizon):
     out = {}
     for name, start, dt in (("Satellite", {"m0": 0.1}, 1.0), ("Spinner", {"omega0": 4 * math.pi}, 0.1)):
         horizons = [base_horizon, 10 * base_horizon, 100 * base_horizon]
-        walls = []
-        for h in horizons:
+
+        def wall(h):
             t0 = time.perf_counter()
             simulate(fmus[name], h, dt, start=start)
-            walls.append(time.perf_counter() - t0)
-        exponent = float(np.polyfit(np.log(horizons), np.log(walls), 1)[0])
-        out[name] = dict(horizons_s=horizons, wall_s=walls, exponent=exponent,
+            return time.perf_counter() - t0
+
+        # the fixed cost of a run (extract, instantiate, initialise: ~30 ms) is not growth:
+        # measure it with a one-step run and fit the exponent to what the horizon adds
+        fixed = min(wall(dt) for _ in range(3))
+        walls = [wall(h) for h in horizons]
+        added = [max(w - fixed, 1e-9) for w in walls]
+        exponent = float(np.polyfit(np.log(horizons), np.log(added), 1)[0])
+        out[name] = dict(horizons_s=horizons, wall_s=walls, fixed_cost_s=fixed, exponent=exponent,
                          passed=abs(exponent - 1.0) <= 0.15)
     return out
 
