@@ -28,14 +28,16 @@ def build(dest: Path) -> Path:
 def animate_all(sat, sp, out_dir: Path, frames: int, show: bool, progress) -> dict:
     import animate  # matplotlib animation machinery: only loaded when animations are wanted
 
-    progress(f"animations: {frames} frames each ...")
+    n = 1 + len(sp["runs"])
+    progress(f"animation [1/{n}]: satellite, {frames} frames ...")
     cases = []
     for case, m0 in zip(sat["cases"], (0.0, sat["m0"])):
         cases.append(dict(case, l=0.5, corner=sat["corner"], m0=m0))
     written = {"satellite": animate.satellite_animation(cases, out_dir / "satellite.gif",
                                                         n_frames=frames, show=show)}
     spinner = []
-    for run in sp["runs"]:
+    for k, run in enumerate(sp["runs"], start=2):
+        progress(f"animation [{k}/{n}]: spinner {run['label']}, {frames} frames ...")
         name = f"spinner_omega_{run['omega']:.4f}.gif"
         spinner += animate.spinner_animation(run["t"], run["R"], run["p_disk"], out_dir / name,
                                              radius=sp["radius"], L=sp["L"], n_frames=frames,
