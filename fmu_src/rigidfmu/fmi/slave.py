@@ -216,50 +216,40 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                                 f"{type(var).__name__}, not a{'n' if kind[0] == 'I' else ''} {kind}")
         return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
 
-    def get_real(self, vrs):
+    def _get(self, fn: str, kind: str, read, vrs):
         self._refresh_initial_outputs()
         try:
-            return super().get_real(vrs)
+            return read(vrs)
         except (KeyError, TypeError):
-            raise self._access_error("fmi2GetReal", vrs, "Real") from None
+            raise self._access_error(fn, vrs, kind) from None
+
+    def _set(self, fn: str, kind: str, write, vrs, values):
+        self._initial_stale = True
+        try:
+            write(vrs, values)
+        except (KeyError, TypeError):
+            raise self._access_error(fn, vrs, kind) from None
+
+    def get_real(self, vrs):
+        return self._get("fmi2GetReal", "Real", super().get_real, vrs)
 
     def get_integer(self, vrs):
-        self._refresh_initial_outputs()
-        try:
-            return super().get_integer(vrs)
-        except (KeyError, TypeError):
-            raise self._access_error("fmi2GetInteger", vrs, "Integer") from None
+        return self._get("fmi2GetInteger", "Integer", super().get_integer, vrs)
 
     def get_boolean(self, vrs):
-        self._refresh_initial_outputs()
-        try:
-            return super().get_boolean(vrs)
-        except (KeyError, TypeError):
-            raise self._access_error("fmi2GetBoolean", vrs, "Boolean") from None
+        return self._get("fmi2GetBoolean", "Boolean", super().get_boolean, vrs)
 
     def get_string(self, vrs):
         raise self._access_error("fmi2GetString", vrs, "String")
 
     def set_real(self, vrs, values):
-        self._initial_stale = True
-        try:
-            super().set_real(vrs, values)
-        except (KeyError, TypeError):
-            raise self._access_error("fmi2SetReal", vrs, "Real") from None
+        self._set("fmi2SetReal", "Real", super().set_real, vrs, values)
 
     def set_integer(self, vrs, values):
-        self._initial_stale = True
-        try:
-            super().set_integer(vrs, values)
-        except (KeyError, TypeError):
-            raise self._access_error("fmi2SetInteger", vrs, "Integer") from None
+        self._set("fmi2SetInteger", "Integer", super().set_integer, vrs, values)
 
     def set_boolean(self, vrs, values):
-        self._initial_stale = True
-        try:
-            super().set_boolean(vrs, values)
-        except (KeyError, TypeError):
-            raise self._access_error("fmi2SetBoolean", vrs, "Boolean") from None
+        self._set("fmi2SetBoolean", "Boolean", super().set_boolean, vrs, values)
 
     def set_string(self, vrs, values):
         raise self._access_error("fmi2SetString", vrs, "String")
