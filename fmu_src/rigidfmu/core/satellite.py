@@ -80,17 +80,6 @@ def circular_orbit_velocity(r0, mu: float) -> np.ndarray:
     return math.sqrt(mu / float(np.linalg.norm(r0))) * east
 
 
-@dataclass
-class SatelliteOutputs:
-    """Derived quantities, all from one state."""
-    R: np.ndarray
-    r_center: np.ndarray
-    T_rot: float
-    E: float
-    L: np.ndarray
-    L_spin: np.ndarray
-
-
 class SatelliteDynamics:
     """Integrates the satellite from an initial state, to a tolerance, through any time grid."""
 
@@ -100,6 +89,10 @@ class SatelliteDynamics:
         self.mp = mass_properties(p)
         self.J = self.mp.J
         self.J_inv = np.linalg.inv(self.J)
+        # plain-float copies for the per-step outputs
+        self._J_rows = tuple(tuple(row) for row in self.J.tolist())
+        self._com = tuple(self.mp.com.tolist())
+        self._m_total = float(self.mp.m)
         self.mu = p.mu
         self.tol = tol
         self.scheme = scheme
@@ -225,6 +218,7 @@ class SatelliteDynamics:
         if not (np.array_equal(F_ext, self.F_ext) and np.array_equal(tau_ext, self.tau_ext)):
             self.F_ext, self.tau_ext = F_ext.copy(), tau_ext.copy()
             self._rot.invalidate()
+            self._free = None      # an exact flow restarts from the state where the loads change
             if self._all is not None:
                 self._all.invalidate()
 
@@ -378,13 +372,77 @@ class SatelliteDynamics:
     def omega(self):
         return self._rot.x
 
-    def outputs(self) -> SatelliteOutputs:
-        R = quat_to_rot(self.q)
-        w = self.omega
-        h_body = self.J @ w
-        T_rot = 0.5 * float(w @ h_body)
-        m = self.mp.m
-        E = 0.5 * m * float(self.v @ self.v) - self.mu * m / float(np.linalg.norm(self.r)) + T_rot
-        L_spin = R @ h_body
-        L = m * cross(self.r, self.v) + L_spin
-        return SatelliteOutputs(R, self.r - R @ self.mp.com, T_rot, E, L, L_spin)
+    # Published values, in this order (the FMU's output table follows it):
+    # r(3), v(3), R(9, row by row), omega(3), r_center(3), T_rot, E, L(3), L_spin(3).
+    SMOOTH_OUTPUTS = (("r", 3), ("v", 3), ("R", 9), ("omega", 3), ("r_center", 3), ("T_rot", 1),
+                      ("E", 1), ("L", 3), ("L_spin", 3))
+
+    def smooth_outputs(self) -> list:
+        """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
+        return self._smooth(self.r.tolist(), self.v.tolist(), quat_to_rot(self.q).tolist(),
+                            self.omega.tolist())
+
+    def _smooth(self, r, v, R, w) -> list:
+        # plain floats: with 3-vectors numpy's per-call cost exceeds the arithmetic
+        (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = self._J_rows
+        w0, w1, w2 = w
+        h0 = J00 * w0 + J01 * w1 + J02 * w2
+        h1 = J10 * w0 + J11 * w1 + J12 * w2
+        h2 = J20 * w0 + J21 * w1 + J22 * w2
+        T_rot = 0.5 * (w0 * h0 + w1 * h1 + w2 * h2)
+        (R00, R01, R02), (R10, R11, R12), (R20, R21, R22) = R
+        Ls0 = R00 * h0 + R01 * h1 + R02 * h2
+        Ls1 = R10 * h0 + R11 * h1 + R12 * h2
+        Ls2 = R20 * h0 + R21 * h1 + R22 * h2
+        c0, c1, c2 = self._com
+        r0, r1, r2 = r
+        v0, v1, v2 = v
+        m = self._m_total
+        rn = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        E = 0.5 * m * (v0 * v0 + v1 * v1 + v2 * v2) - self.mu * m / rn + T_rot
+        return [r0, r1, r2, v0, v1, v2, R00, R01, R02, R10, R11, R12, R20, R21, R22, w0, w1, w2,
+                r0 - (R00 * c0 + R01 * c1 + R02 * c2), r1 - (R10 * c0 + R11 * c1 + R12 * c2),
+                r2 - (R20 * c0 + R21 * c1 + R22 * c2), T_rot, E,
+                m * (r1 * v2 - r2 * v1) + Ls0, m * (r2 * v0 - r0 * v2) + Ls1,
+                m * (r0 * v1 - r1 * v0) + Ls2, Ls0, Ls1, Ls2]
+
+    # --- dense output of the exact flows (see core.dense) -----------------------------------
+    def exact_flow_key(self):
+        """An object that identifies the exact flows in use, or None when the next step is not
+        a pure evaluation of them (RK scheme, loads, gravity gradient, impact possible)."""
+        free = self._free
+        if free is None or self.impacted or self.scheme != SCHEME_SPLIT:
+            return None
+        rp = self._epoch_rp
+        if rp is None or not rp > self.p.R_earth * (1.0 + 1e-12):
+            return None
+        return free
+
+    def exact_sampler(self):
+        """(t0, rate, sample, scale, finish) of the flows named by exact_flow_key(): sample(t)
+        gives smooth_outputs() at any t without changing self (finish is None: nothing to
+        derive); rate bounds how fast they turn."""
+        t_f, body = self._free
+        t_ep, r_ep, v_ep = self._epoch
+        mu = self.mu
+
+        def sample(t):
+            r, v = kepler_flow(r_ep, v_ep, mu, t - t_ep)
+            R, w = body.state(t - t_f)
+            return self._smooth(r.tolist(), v.tolist(), R.tolist(), w.tolist())
+
+        # R = exp(t L/I1) R0 exp(t lam e): the attitude turns at most |L|/I1 + |lam|; the orbit
+        # at most h / r_p^2 (at periapsis)
+        spin = float(np.linalg.norm(body.L_inertial)) / body.I1 + abs(body.body_precession_rate)
+        h = float(np.linalg.norm(cross(r_ep, v_ep)))
+        rate = max(spin + h / self._epoch_rp ** 2, 1e-9)
+        now = sample(self.t)
+        rn, vn = math.hypot(*now[0:3]), math.hypot(*now[3:6])
+        wn = math.hypot(*now[15:18])
+        m = self._m_total
+        T = abs(now[21])
+        energy = 0.5 * m * vn * vn + mu * m / rn + T
+        Lmag = m * rn * vn + math.hypot(*now[26:29])
+        scale = ([rn] * 3 + [vn] * 3 + [1.0] * 9 + [wn + 1e-300] * 3 + [rn] * 3 + [T + 1e-300, energy]
+                 + [Lmag] * 3 + [math.hypot(*now[26:29]) + 1e-300] * 3)
+        return t_f, rate, sample, scale, None

@@ -159,3 +159,42 @@ def rotation_angle(R) -> float:
     s = float(np.linalg.norm(vee(R)))
     c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
     return math.atan2(s, c)
+
+
+# --- the same on plain floats: a rotation as 9 numbers, row by row --------------------------
+# (per communication step numpy's per-call cost exceeds the arithmetic on 3x3 matrices)
+
+def rot9_to_quat(R) -> list:
+    """rot_to_quat for a rotation given as 9 floats row by row; a list (w, x, y, z), w >= 0."""
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
+    tr = R00 + R11 + R22
+    if tr >= R00 and tr >= R11 and tr >= R22:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = [0.25 * s, (R21 - R12) / s, (R02 - R20) / s, (R10 - R01) / s]
+    elif R00 >= R11 and R00 >= R22:
+        s = 2.0 * math.sqrt(1.0 + R00 - R11 - R22)
+        q = [(R21 - R12) / s, 0.25 * s, (R01 + R10) / s, (R02 + R20) / s]
+    elif R11 >= R22:
+        s = 2.0 * math.sqrt(1.0 + R11 - R00 - R22)
+        q = [(R02 - R20) / s, (R01 + R10) / s, 0.25 * s, (R12 + R21) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + R22 - R00 - R11)
+        q = [(R10 - R01) / s, (R02 + R20) / s, (R12 + R21) / s, 0.25 * s]
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return [w / n, x / n, y / n, z / n]
+
+
+def rot9_orthogonality_error(R) -> float:
+    """orthogonality_error for a matrix given as 9 floats row by row."""
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
+    # entries of R^T R - I (symmetric: the three off-diagonal ones count twice)
+    a = R00 * R00 + R10 * R10 + R20 * R20 - 1.0
+    b = R01 * R01 + R11 * R11 + R21 * R21 - 1.0
+    c = R02 * R02 + R12 * R12 + R22 * R22 - 1.0
+    d = R00 * R01 + R10 * R11 + R20 * R21
+    e = R00 * R02 + R10 * R12 + R20 * R22
+    f = R01 * R02 + R11 * R12 + R21 * R22
+    return math.sqrt(a * a + b * b + c * c + 2.0 * (d * d + e * e + f * f))

@@ -29,6 +29,7 @@ from .so3 import cross, quat_to_rot, rot_to_quat
 
 SCHEME_EXACT = 0     # the exact Lagrange-top flow where it applies, DP5(4)-RKMK otherwise
 SCHEME_RK = 1        # DP5(4)-RKMK throughout (the general, plain scheme)
+TWO_PI = 2.0 * math.pi
 
 
 @dataclass
@@ -92,6 +93,7 @@ class SpinnerDynamics:
         self.tol = tol
         self.J = p.J_o
         self.J_inv = np.linalg.inv(self.J)
+        self._J_rows = tuple(tuple(row) for row in self.J.tolist())   # plain floats for outputs
         self.mgL = p.m * p.g * p.L
         self.tau_ext = np.zeros(3)
         R0 = euler_zxz_to_rot(psi0, theta0)
@@ -214,12 +216,65 @@ class SpinnerDynamics:
     def omega(self):
         return self._rot.x
 
-    def outputs(self):
-        R = quat_to_rot(self.q)
-        w = self.omega
-        h = self.J @ w
-        theta, _ = axis_angles(R)
-        p_disk = self.p.L * R[:, 2]
-        E = 0.5 * float(w @ h) + self.mgL * R[2, 2]
-        L_z = float(R[2] @ h)
-        return R, p_disk, theta, self.psi, E, L_z
+    # Published values, in this order (the FMU's output table follows it):
+    # R(9, row by row), omega(3), p_disk(3), theta, psi, E, L_z.
+    SMOOTH_OUTPUTS = (("R", 9), ("omega", 3), ("p_disk", 3), ("theta", 1), ("psi", 1), ("E", 1),
+                      ("L_z", 1))
+
+    def smooth_outputs(self) -> list:
+        """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
+        return self._smooth(quat_to_rot(self.q).ravel().tolist(), self.omega.tolist(), self.psi)
+
+    def _smooth(self, R, w, psi) -> list:
+        # plain floats: with 3-vectors numpy's per-call cost exceeds the arithmetic
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
+        w0, w1, w2 = w
+        (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = self._J_rows
+        h0 = J00 * w0 + J01 * w1 + J02 * w2
+        h1 = J10 * w0 + J11 * w1 + J12 * w2
+        h2 = J20 * w0 + J21 * w1 + J22 * w2
+        L = self.p.L
+        theta = math.atan2(math.hypot(R02, R12), R22)
+        E = 0.5 * (w0 * h0 + w1 * h1 + w2 * h2) + self.mgL * R22
+        L_z = R20 * h0 + R21 * h1 + R22 * h2
+        return [R00, R01, R02, R10, R11, R12, R20, R21, R22, w0, w1, w2,
+                L * R02, L * R12, L * R22, theta, psi, E, L_z]
+
+    # --- dense output of the exact flow (see core.dense) ------------------------------------
+    def exact_flow_key(self):
+        """The exact flow in use, or None when the next step is not a pure evaluation of it."""
+        if self.scheme != SCHEME_EXACT:
+            return None
+        return self._flow or None
+
+    def exact_sampler(self):
+        """(t0, rate, sample, scale, finish) of the flow named by exact_flow_key():
+        finish(sample(t)) gives smooth_outputs() at any t without changing self, and rate
+        bounds how fast the sampled values turn.
+
+        Sampled are R, omega and psi: theta and psi are angles of the axis R e3 and swing
+        fast when it passes near the downward vertical, while R itself turns at |omega| only.
+        So finish takes theta from R, and psi from R too, on the 2 pi branch that the
+        interpolated psi (accurate to ~0.01 rad by the scale given) points to."""
+        flow = self._flow
+
+        def sample(t):
+            R, w, psi = flow.state(t)
+            return R[0] + R[1] + R[2] + w + [psi]
+
+        def finish(v):
+            psi_branch = math.atan2(v[2], -v[5])
+            psi = psi_branch + TWO_PI * round((v[12] - psi_branch) / TWO_PI)
+            return self._smooth(v[0:9], v[9:12], psi)
+
+        # |omega|^2 <= 2 T / min(I1, I3) with the kinetic energy T = E - mgL u largest at the
+        # lowest point u1 of the nutation band; the nutation itself adds its rate lam
+        w0 = sample(flow.t0)[9:12]
+        J = self._J_rows
+        T0 = 0.5 * (J[0][0] * (w0[0] ** 2 + w0[1] ** 2) + J[2][2] * w0[2] ** 2)
+        u0 = flow.state(flow.t0)[0][2][2]
+        T_max = T0 + self.mgL * max(u0 - flow.u1, 0.0)
+        w_max = math.sqrt(2.0 * T_max / min(J[0][0], J[2][2]))
+        rate = w_max + 2.0 * flow.lam + 1e-9
+        scale = [1.0] * 9 + [w_max + 1e-300] * 3 + [1e11]
+        return flow.t0, rate, sample, scale, finish

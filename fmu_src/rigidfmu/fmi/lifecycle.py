@@ -69,8 +69,43 @@ class TableLifecycle:
     def advance(self, t_end: float):
         raise NotImplementedError
 
-    def update_outputs(self):
+    def apply_inputs(self):
+        """Hand the inputs set since the last step to the physics core (default: nothing)."""
+
+    def output_values(self) -> list:
+        """The Real outputs in value-reference order, as floats (models with a physics core
+        implement this; a model may instead override update_outputs)."""
         raise NotImplementedError
+
+    def update_outputs(self):
+        """The output attributes from output_values()."""
+        self._outputs_to_attributes(self.output_values())
+
+    def _real_output_layout(self):
+        """[(name, number of scalars, array shape or None)] of the Real outputs in order."""
+        layout = self.__dict__.get("_real_output_layout_cache")
+        if layout is None:
+            layout = []
+            for _, var, _ in self._rows_of(("output",)):
+                if var.type == "Real" and (not layout or layout[-1][0] != var.name):
+                    dims = {"scalar": None, "vec3": (3,), "vec4": (4,), "mat3": (3, 3)}[var.shape]
+                    layout.append((var.name, 1 if dims is None else math.prod(dims), dims))
+            self._real_output_layout_cache = layout
+        return layout
+
+    def _outputs_to_attributes(self, values):
+        i = 0
+        for name, n, dims in self._real_output_layout():
+            setattr(self, name, float(values[i]) if dims is None
+                    else np.array(values[i:i + n], dtype=float).reshape(dims))
+            i += n
+
+    def _attributes_to_outputs(self) -> list:
+        values = []
+        for name, _, dims in self._real_output_layout():
+            v = getattr(self, name)
+            values.extend([float(v)] if dims is None else np.ravel(v).tolist())
+        return values
 
     # --- checks ---------------------------------------------------------------------------
     def _check(self, causalities):

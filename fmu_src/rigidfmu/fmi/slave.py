@@ -24,6 +24,7 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.variables import Boolean, Integer, Real
 
 from ..core.integrators import StepBudgetExceeded
+from ..core.dense import DenseOutput, cell_length
 from .lifecycle import FmuError, TableLifecycle
 from .table import UNITS, Var, expand
 
@@ -78,15 +79,30 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         self.discarded = False       # a step stopped half-way: only an FMU state restores it
         self.dyn = None
         self._initial_stale = True   # outputs not yet computed from the parameters set so far
+        self._inputs_dirty = True    # inputs set since the last step: check and hand them over
+        # Models with output_values() keep their Real outputs in one list, self._out, in
+        # value-reference order: fmi2GetReal of them is a list lookup, not one call per value
+        self._flat = type(self).output_values is not TableLifecycle.output_values
+        self._behind = False         # dyn lags self.time: the last steps were dense output
+        self._dense = None           # (flow key, DenseOutput) of the exact flow in use
         self._rows = {}
+        n_out = 0
         for var in self.VARIABLES:
             setattr(self, var.name, var.initial_value())
             for scalar, idx in expand(var):
                 self._rows[scalar] = (var, idx)
-                self.register_variable(self._scalar_variable(var, scalar, idx))
+                pos = None
+                if self._flat and var.causality == "output" and var.type == "Real":
+                    pos, n_out = n_out, n_out + 1
+                self.register_variable(self._scalar_variable(var, scalar, idx, pos))
+        if self._flat:
+            self._out = self._attributes_to_outputs()
+            self._out_pos = {vr: i for i, vr in enumerate(
+                vr for vr, v in self.vars.items()
+                if self._rows[v.name][0].causality == "output" and self._rows[v.name][0].type == "Real")}
 
     # --- registration ---------------------------------------------------------------------
-    def _scalar_variable(self, var: Var, scalar: str, idx: tuple):
+    def _scalar_variable(self, var: Var, scalar: str, idx: tuple, pos: int | None = None):
         name = var.name
 
         causality = var.causality
@@ -100,7 +116,13 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                 raise FmuError(f"{scalar} is {'an' if causality[0] in 'aeiou' else 'a'} "
                                f"{causality}: only parameters and inputs can be set")
 
-        if not idx:
+        if pos is not None:
+            def getter():
+                return self._out[pos]
+
+            def setter(value):
+                writable()
+        elif not idx:
             def getter():
                 return getattr(self, name)
 
@@ -143,6 +165,12 @@ class TableSlave(TableLifecycle, Fmi2Slave):
 
     def exit_initialization_mode(self):
         self._initialize()
+        self._inputs_dirty = True
+        if self._flat:
+            self._out = self._attributes_to_outputs()
+
+    # a dense-output cell costs N + 1 flow evaluations: worth it from this many steps per cell
+    DENSE_MIN_STEPS_PER_CELL = 32
 
     def do_step(self, current_time, step_size):
         self._require_initialized()
@@ -150,18 +178,74 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             raise FmuDiscard("fmi2DoStep: the previous step was discarded half-way; restore an "
                              "FMU state saved before it (fmi2SetFMUstate) or reset the FMU")
         self._check_step_args(current_time, step_size)
-        self._check(("input",))
+        if self._inputs_dirty:
+            self._check(("input",))
+            self._catch_up()             # the old inputs held until now
+            self.apply_inputs()
+            self._inputs_dirty = False
         t_end = self.time + step_size
+        if not self._flat:
+            self._advance_dyn(t_end, step_size)
+            self.time = t_end
+            self.update_outputs()
+            self._check_finite(("output",), f"at t = {t_end!r} s")
+            return True
+        out = self._dense_values(t_end, step_size)
+        if out is None:
+            self._catch_up()
+            self._advance_dyn(t_end, step_size)
+            out = self.output_values()
+        else:
+            self._behind = True
+        self.time = t_end
+        self._out = out
+        total = sum(out)
+        if not math.isfinite(total) and not all(map(math.isfinite, out)):
+            self._outputs_to_attributes(out)
+            self._check_finite(("output",), f"at t = {t_end!r} s")
+        return True
+
+    def _advance_dyn(self, t_end, step_size):
         if self.dyn is not None:
             self.dyn.max_steps = self.MAX_INTERNAL_STEPS
         try:
             self._advance(t_end)
         except StepBudgetExceeded as exc:
             raise self._too_long(step_size, exc) from None
-        self.time = t_end
-        self.update_outputs()
-        self._check_finite(("output",), f"at t = {t_end!r} s")
-        return True
+
+    # --- dense output of exact flows -------------------------------------------------------
+    def _dense_values(self, t_end, step_size):
+        """The outputs at t_end from the Chebyshev interpolant of the exact flow in use
+        (core.dense), or None: no exact flow applies, or the step is long enough that one
+        evaluation of the flow is cheaper."""
+        key_of = getattr(self.dyn, "exact_flow_key", None)
+        key = None if key_of is None else key_of()
+        if key is None:
+            return None
+        cached = self._dense
+        if cached is None or cached[0] is not key:
+            try:
+                t0, rate, sample, scale, finish = self.dyn.exact_sampler()
+                dense = DenseOutput(sample, t0, cell_length(rate), scale)
+            except (ValueError, ArithmeticError):
+                dense = finish = None    # extreme values: the direct path reports what fails
+            cached = self._dense = (key, dense, finish)
+        _, dense, finish = cached
+        if dense is None or step_size * self.DENSE_MIN_STEPS_PER_CELL > dense.H:
+            return None
+        try:
+            values = dense(t_end)
+        except (ValueError, ArithmeticError):
+            values = None
+        if values is None:
+            return None
+        return self.publish(values if finish is None else finish(values))
+
+    def _catch_up(self):
+        """Bring the physics core to self.time after dense-output steps (one exact evaluation)."""
+        if self._behind:
+            self._behind = False
+            self.dyn.advance(self.time)
 
     def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
         n = self.MAX_INTERNAL_STEPS
@@ -201,6 +285,8 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             self.validate()
             self.start(self.time, self.tolerance)
             self.update_outputs()
+            if self._flat:
+                self._out = self._attributes_to_outputs()
         except (ValueError, ArithmeticError):
             pass
 
@@ -225,12 +311,21 @@ class TableSlave(TableLifecycle, Fmi2Slave):
 
     def _set(self, fn: str, kind: str, write, vrs, values):
         self._initial_stale = True
+        self._inputs_dirty = True
         try:
             write(vrs, values)
         except (KeyError, TypeError):
             raise self._access_error(fn, vrs, kind) from None
 
     def get_real(self, vrs):
+        if self._flat:
+            if self._initial_stale and not self.initialized:
+                self._refresh_initial_outputs()
+            out, pos = self._out, self._out_pos
+            try:
+                return [out[pos[vr]] for vr in vrs]
+            except (KeyError, TypeError):
+                pass                 # parameters, or a wrong reference: the general path
         return self._get("fmi2GetReal", "Real", super().get_real, vrs)
 
     def get_integer(self, vrs):
@@ -260,6 +355,9 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     # counters, epochs, ...). fmi2GetFMUstate keeps this dict; serialising is JSON with
     # sorted keys and repr floats, so it is deterministic and every float round-trips exactly.
     def _get_fmu_state(self) -> dict:
+        self._catch_up()
+        if self._flat:
+            self._outputs_to_attributes(self._out)
         values = {}
         for var in self.VARIABLES:
             v = getattr(self, var.name)
@@ -306,6 +404,10 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         self.dyn = dyn
         self.time, self.tolerance, self.initialized, self.discarded = flags
         self._initial_stale = True
+        self._inputs_dirty = True
+        self._behind, self._dense = False, None
+        if self._flat:
+            self._out = self._attributes_to_outputs()
 
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:

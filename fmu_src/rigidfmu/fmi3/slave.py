@@ -227,6 +227,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
             self._adopt_start_time(current_time)
             self._check_step_args(current_time, step_size)
             self._check(("input",))
+            self.apply_inputs()
             t_end = self.time + step_size
             self._advance(t_end)
             self.time = t_end

@@ -13,7 +13,7 @@ import numpy as np
 from ..core import inertia
 from ..core.satellite import (SCHEME_COUPLED, SCHEME_SPLIT, SatelliteDynamics, SatelliteParams,
                               circular_orbit_velocity, mass_properties)
-from ..core.so3 import orthogonality_error, quat_normalize
+from ..core.so3 import quat_normalize, rot9_orthogonality_error, rot9_to_quat
 from ..fmi.slave import FmuError, TableSlave
 from ..fmi.table import Var
 
@@ -129,24 +129,29 @@ class SatelliteModel:
         mp = self.dyn.mp
         self.m_total, self.r_com, self.J_c = mp.m, mp.com.copy(), mp.J.copy()
 
+    def apply_inputs(self):
+        self.dyn.set_loads(self.F_ext, self.tau_ext)
+
     def advance(self, t_end):
         d = self.dyn
         was_impacted = d.impacted
-        d.set_loads(self.F_ext, self.tau_ext)
         d.advance(t_end)
         if d.impacted and not was_impacted:
             self.log_warning(f"the satellite hit the Earth (|r| = R_earth = {self.R_earth:.6g} m) at "
                              f"t = {d.t_impact:.9g} s; the state is frozen from then on")
 
-    def update_outputs(self):
+    def output_values(self) -> list:
         d = self.dyn
-        out = d.outputs()
-        self.r, self.v = d.r.copy(), d.v.copy()
-        self.R, self.q, self.omega = out.R, d.q.copy(), d.omega.copy()
-        self.r_center, self.T_rot, self.E = out.r_center, out.T_rot, out.E
-        self.L, self.L_spin = out.L, out.L_spin
-        self.R_orth_err = orthogonality_error(out.R)
-        self.impacted, self.t_impact = d.impacted, d.t_impact
+        self.impacted = d.impacted
+        return self.publish(d.smooth_outputs(), d.q.tolist())
+
+    def publish(self, smooth: list, q: list | None = None) -> list:
+        """The Real outputs in table order from the core's smooth outputs: q (from R unless
+        given), R_orth_err and t_impact added."""
+        R = smooth[6:15]
+        if q is None:
+            q = rot9_to_quat(R)
+        return smooth[0:15] + q + smooth[15:] + [rot9_orthogonality_error(R), self.dyn.t_impact]
 
 
 class Satellite(SatelliteModel, TableSlave):

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from ..core import inertia
-from ..core.so3 import orthogonality_error
+from ..core.so3 import rot9_orthogonality_error, rot9_to_quat
 from ..core.spinner import (SCHEME_EXACT, SCHEME_RK, SpinnerDynamics, SpinnerParams,
                             sleeping_top_threshold)
 from ..fmi.slave import FmuError, TableSlave
@@ -98,15 +98,22 @@ class SpinnerModel:
         I1 = 0.5 * (J[0, 0] + J[1, 1])
         self.omega_sleep = sleeping_top_threshold(I1, J[2, 2], p.m, p.g, p.L)
 
-    def advance(self, t_end):
+    def apply_inputs(self):
         self.dyn.set_torque(self.tau_ext)
+
+    def advance(self, t_end):
         self.dyn.advance(t_end)
 
-    def update_outputs(self):
-        R, p_disk, theta, psi, E, L_z = self.dyn.outputs()
-        self.R, self.q, self.omega = R, self.dyn.q.copy(), self.dyn.omega.copy()
-        self.p_disk, self.theta, self.psi, self.E, self.L_z = p_disk, theta, psi, E, L_z
-        self.R_orth_err = orthogonality_error(R)
+    def output_values(self) -> list:
+        return self.publish(self.dyn.smooth_outputs(), self.dyn.q.tolist())
+
+    def publish(self, smooth: list, q: list | None = None) -> list:
+        """The Real outputs in table order from the core's smooth outputs: q (from R unless
+        given) and R_orth_err added."""
+        R = smooth[0:9]
+        if q is None:
+            q = rot9_to_quat(R)
+        return R + q + smooth[9:] + [rot9_orthogonality_error(R)]
 
 
 class Spinner(SpinnerModel, TableSlave):

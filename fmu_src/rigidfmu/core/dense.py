@@ -1,0 +1,117 @@
+"""Dense output of an exact flow: Chebyshev interpolation on a fixed grid of time cells.
+
+An exact flow (Kepler orbit, torque-free or Lagrange top) costs 30-100 us per
+evaluation in Python. A master that couples at a communication step far below
+the motion's time scale asks for hundreds of points per radian of rotation;
+interpolating the flow's smooth outputs there costs a few microseconds per
+point instead. On a cell [a, b] of length H the outputs are sampled at the
+N + 1 Chebyshev-Lobatto points and expanded as
+
+    f(t) = sum_k c_k T_k(x),   x = (2 t - a - b) / (b - a),
+    c_k = (2 / N) sum''_j f(x_j) cos(pi j k / N)   (c_0, c_N halved),
+
+(Trefethen, *Approximation Theory and Approximation Practice*, 2013, ch. 3
+and 8; the JPL ephemerides store planetary orbits the same way). For an
+output rotating at rate w the coefficients fall like the Bessel functions
+J_k(w H / 2): with w H <= 2 and N = 16 the last ones are ~1e-18 of the
+output's scale. Each cell's fit is checked a posteriori: if the last two
+coefficients exceed ``rtol`` times the output's scale the cell is halved
+(at most ``MAX_HALVINGS`` times, then ``None`` tells the caller to evaluate
+the flow directly). Lobatto points include the ends, so neighbouring cells
+agree at their common end to rounding.
+
+The cells are a pure function of (grid origin, H, t): the value at t does not
+depend on which times were asked for before, so a restored FMU state or a
+second instance reproduces it bit for bit.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+N = 16                    # polynomial degree; N + 1 samples per cell
+MAX_HALVINGS = 6
+_NODES = [math.cos(math.pi * j / N) for j in range(N + 1)]
+
+
+def _fit_matrix() -> np.ndarray:
+    """M with c = M f for the values f at _NODES (the DCT-I above)."""
+    M = np.empty((N + 1, N + 1))
+    for k in range(N + 1):
+        for j in range(N + 1):
+            w = 0.5 if j in (0, N) else 1.0
+            M[k, j] = (2.0 / N) * w * math.cos(math.pi * j * k / N)
+    M[0] *= 0.5
+    M[N] *= 0.5
+    return M
+
+
+_M = _fit_matrix()
+
+
+def cell_length(rate: float) -> float:
+    """H for outputs that turn at most ``rate`` rad/s: w H = 2, the regime described above."""
+    return 2.0 / rate
+
+
+class DenseOutput:
+    """Chebyshev interpolant of ``sample(t) -> list of floats`` on cells [t0 + k H, t0 + (k+1) H].
+
+    ``scale`` gives each value's typical magnitude (the tail test is ``rtol`` times the larger
+    of it and the value's largest sample in the cell);
+    ``samples`` counts the flow evaluations made, for the benchmark and tests.
+    """
+
+    def __init__(self, sample, t0: float, H: float, scale, rtol: float = 1e-13):
+        if not (H > 0.0 and math.isfinite(H)):
+            raise ValueError(f"cell length H = {H!r} s must be finite and > 0")
+        self.sample, self.t0, self.H = sample, float(t0), float(H)
+        self._rtol, self._scale = rtol, np.asarray(scale, dtype=float)
+        self._leaf = None          # (k, lo, hi, a_cell, b_cell, coefficients) of the last cell used
+        self.samples = 0
+
+    def __call__(self, t: float):
+        """The interpolated values at t (a list), or None where the fit does not converge."""
+        k = math.floor((t - self.t0) / self.H)
+        leaf = self._leaf
+        if not (leaf is not None and leaf[0] == k and (leaf[1] == leaf[3] or t > leaf[1])
+                and (leaf[2] == leaf[4] or t <= leaf[2])):
+            leaf = self._leaf = self._build(k, t)
+            if leaf is None:
+                return None
+        _, lo, hi, _, _, C = leaf
+        x = (2.0 * t - lo - hi) / (hi - lo)
+        basis = [1.0, x]
+        t_prev, t_cur, x2 = 1.0, x, 2.0 * x
+        for _ in range(N - 1):
+            t_prev, t_cur = t_cur, x2 * t_cur - t_prev
+            basis.append(t_cur)
+        return np.dot(basis, C).tolist()
+
+    def _build(self, k: int, t: float):
+        a = self.t0 + k * self.H
+        b = a + self.H
+        lo, hi = a, b
+        for _ in range(MAX_HALVINGS + 1):
+            C = self._fit(lo, hi)
+            if C is not None:
+                return (k, lo, hi, a, b, C)
+            mid = lo + 0.5 * (hi - lo)
+            if t <= mid:
+                hi = mid
+            else:
+                lo = mid
+        return None
+
+    def _fit(self, lo: float, hi: float):
+        half, centre = 0.5 * (hi - lo), 0.5 * (hi + lo)
+        F = np.array([self.sample(centre + half * x) for x in _NODES])
+        self.samples += N + 1
+        if not np.all(np.isfinite(F)):
+            return None
+        C = _M @ F
+        tail = np.abs(C[N - 1]) + np.abs(C[N])
+        # relative to the larger of the given scale and the values themselves (psi grows)
+        tol = self._rtol * np.maximum(self._scale, np.max(np.abs(F), axis=0))
+        return C if bool(np.all(tail <= tol)) else None
