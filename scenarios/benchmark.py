@@ -85,12 +85,15 @@ def real_outputs(fmu):
     return md, [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
 
 
-def step_cost(fmu, n_steps: int, dt: float = 1e-3) -> float:
+def step_cost(fmu, n_steps: int, dt: float = 1e-3, start=None) -> float:
     """µs per doStep + getReal(all Real outputs) through fmpy's low-level API."""
     md, vrs = real_outputs(fmu)
     inst = instantiate(extract(str(fmu)), md)
     inst.setupExperiment(startTime=0.0)
     inst.enterInitializationMode()
+    by_name = {v.name: v.valueReference for v in md.modelVariables}
+    for name, value in (start or {}).items():
+        inst.setReal([by_name[name]], [float(value)])
     inst.exitInitializationMode()
     t = 0.0
     for _ in range(200):                                    # warm-up
@@ -108,19 +111,27 @@ def step_cost(fmu, n_steps: int, dt: float = 1e-3) -> float:
     return elapsed / n_steps * 1e6
 
 
+# (label, FMU, start values): the defaults (the assignment's plain cube and slowest top) and a
+# case each that exercises another exact flow (corner mass: the axisymmetric free body; a
+# faster top with another nutation band)
+COUPLING_CASES = (("Satellite", "Satellite", {}), ("Satellite (m0 = 0.1)", "Satellite", {"m0": 0.1}),
+                  ("Spinner", "Spinner", {}), ("Spinner (omega0 = 6 pi)", "Spinner", {"omega0": 6 * math.pi}))
+
+
 def target_coupling(fmus, n_steps, repeats):
-    pairs = [("Satellite", f"Trivial{len(real_outputs(fmus['Satellite'])[1])}"),
-             ("Spinner", f"Trivial{len(real_outputs(fmus['Spinner'])[1])}")]
-    samples = {name: [] for pair in pairs for name in pair}
+    trivial = {name: f"Trivial{len(real_outputs(fmus[name])[1])}" for name in ("Satellite", "Spinner")}
+    samples = {label: [] for label, _, _ in COUPLING_CASES}
+    samples.update({t: [] for t in trivial.values()})
     for _ in range(repeats):                                # interleaved
-        for pair in pairs:
-            for name in pair:
-                samples[name].append(step_cost(fmus[name], n_steps))
+        for label, name, start in COUPLING_CASES:
+            samples[label].append(step_cost(fmus[name], n_steps, start=start))
+            samples[trivial[name]].append(step_cost(fmus[trivial[name]], n_steps))
     out = {}
-    for model, trivial in pairs:
-        m, tr = statistics.median(samples[model]), statistics.median(samples[trivial])
-        out[model] = dict(us_per_step=m, trivial_us_per_step=tr, ratio=m / tr, target=2.0,
-                          passed=m / tr <= 2.0, samples=samples[model], trivial_samples=samples[trivial])
+    for label, name, _ in COUPLING_CASES:
+        m, tr = statistics.median(samples[label]), statistics.median(samples[trivial[name]])
+        out[label] = dict(us_per_step=m, trivial_us_per_step=tr, ratio=m / tr, target=2.0,
+                          passed=m / tr <= 2.0, samples=samples[label],
+                          trivial_samples=samples[trivial[name]])
     return out
 
 

@@ -120,12 +120,18 @@ SATELLITE_CASES = {
     "asymmetric body": ({"inertia_from_geometry": False, "J_body[1,1]": 0.004, "J_body[2,2]": 0.005,
                          "J_body[3,3]": 0.007, "J_body[1,2]": 0.0004}, None, 0.5),
     "force switched on mid-run": ({"m0": 0.1}, f_ext_after(3, [1e-3, 0.0, 2e-3]), 0.5),
+    "dense output at 1 ms steps": ({"m0": 0.1}, None, 1e-3),
+    "torque switched on during dense output": ({"m0": 0.1}, lambda k: vec(
+        "tau_ext", [0.0, 1e-4 if k >= 7 else 0.0, 0.0]), 1e-3),
 }
 SPINNER_CASES = {
     "default top (exact Lagrange flow)": ({}, None, 0.1),
     "Lie-group RK scheme": ({"integrator": 1, "omega0": 20.0, "theta0": 1.2}, None, 0.1),
     "fast top with initial rates": ({"omega0": 40.0, "thetadot0": 0.3, "psidot0": -1.0}, None, 0.05),
     "spin motor torque": ({"theta0": 1.0}, lambda k: vec("tau_ext", [0.0, 0.0, 0.2 * (k % 3)]), 0.1),
+    "dense output at 1 ms steps": ({"omega0": 6 * math.pi}, None, 1e-3),
+    "motor switched on during dense output": ({}, lambda k: vec(
+        "tau_ext", [0.0, 0.0, 0.2 if k >= 7 else 0.0]), 1e-3),
 }
 
 

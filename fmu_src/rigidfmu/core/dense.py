@@ -81,7 +81,8 @@ class DenseOutput:
             if leaf is None:
                 return None
         _, lo, hi, _, _, C = leaf
-        x = (2.0 * t - lo - hi) / (hi - lo)
+        # t - lo and hi - t are exact (Sterbenz): x carries no cancellation error of |t|
+        x = ((t - lo) - (hi - t)) / (hi - lo)
         basis = [1.0, x]
         t_prev, t_cur, x2 = 1.0, x, 2.0 * x
         for _ in range(N - 1):

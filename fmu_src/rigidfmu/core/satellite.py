@@ -436,7 +436,7 @@ class SatelliteDynamics:
         spin = float(np.linalg.norm(body.L_inertial)) / body.I1 + abs(body.body_precession_rate)
         h = float(np.linalg.norm(cross(r_ep, v_ep)))
         rate = max(spin + h / self._epoch_rp ** 2, 1e-9)
-        now = sample(self.t)
+        now = sample(t_f)          # at the epoch: the same cells for a restored state
         rn, vn = math.hypot(*now[0:3]), math.hypot(*now[3:6])
         wn = math.hypot(*now[15:18])
         m = self._m_total

@@ -1,0 +1,187 @@
+"""Dense output of the exact flows (rigidfmu.core.dense) and the FMUs at fine communication steps.
+
+At a communication step far below the motion's time scale the FMUs interpolate their exact
+flows on Chebyshev cells instead of evaluating them at every step. These tests check the
+interpolation on its own (accuracy, refinement, refusal, independence of the query order)
+and, through fmpy, that 1 ms steps still give the closed-form motion, agree with long steps
+(direct evaluation), keep psi continuous, and switch to the integrator at the right time when
+an input changes.
+"""
+from __future__ import annotations
+
+import math
+import random
+import tempfile
+
+import numpy as np
+import pytest
+
+from fmu_run import mat, simulate, vec
+from rigidfmu.core import dense
+from rigidfmu.core.dense import DenseOutput, cell_length
+from rigidfmu.core.integrators import kepler_flow
+from rigidfmu.core.so3 import quat_to_rot, rotation_angle
+from rigidfmu.core.theory import AxisymmetricFreeBody, LagrangeTop
+
+MU = 6.674e-11 * 5.972e24
+OMEGA0 = np.deg2rad([60.0, 80.0, 100.0])
+R0 = 42356e3 * np.array([0.5, 0.5, math.sqrt(0.5)])
+
+
+# --- the interpolation itself ------------------------------------------------------------------
+
+def rotation(w):
+    return lambda t: [math.cos(w * t), math.sin(w * t), 1e7 * math.cos(w * t + 0.3)]
+
+
+def test_cells_reproduce_a_rotation_to_rounding():
+    w = 3.0
+    f = rotation(w)
+    d = DenseOutput(f, 0.25, cell_length(w), [1.0, 1.0, 1e7])
+    ts = np.linspace(0.25, 20.25, 20001)
+    err = max(np.max(np.abs(np.subtract(d(t), f(t))) / [1.0, 1.0, 1e7]) for t in ts)
+    # the samples themselves carry the rounding of w t (~ eps w t); interpolation through 17
+    # Chebyshev points amplifies it by at most their Lebesgue constant (< 3)
+    assert err <= 1e-15 + 3.0 * np.finfo(float).eps * w * ts[-1]
+    cells = math.ceil(20.0 / d.H)
+    assert d.samples <= (cells + 1) * (dense.N + 1)        # no cell needed refining
+
+
+def test_polynomials_up_to_the_degree_are_exact():
+    coeffs = np.random.default_rng(1).normal(size=dense.N + 1)
+    f = lambda t: [float(np.polyval(coeffs, t))]          # noqa: E731
+    d = DenseOutput(f, -1.0, 2.0, [10.0])
+    for t in np.linspace(-1.0, 1.0, 101):
+        assert d(t)[0] == pytest.approx(f(t)[0], rel=1e-13, abs=1e-13)
+
+
+def test_a_value_does_not_depend_on_which_times_were_asked_before():
+    f = rotation(2.0)
+    forward = DenseOutput(f, 0.0, cell_length(2.0), [1.0, 1.0, 1e7])
+    ts = [k * 1e-3 for k in range(5000)]
+    values = {t: forward(t) for t in ts}
+    for t in random.Random(3).sample(ts, 40):
+        fresh = DenseOutput(f, 0.0, cell_length(2.0), [1.0, 1.0, 1e7])
+        assert fresh(t) == values[t]                       # bit for bit
+
+
+def test_a_sharp_feature_is_refined_and_stays_accurate():
+    f = lambda t: [1.0 / (1.0 + ((t - 0.5) / 0.01) ** 2)]  # noqa: E731  width 0.01 in a cell of 1
+    d = DenseOutput(f, 0.0, 1.0, [1.0])
+    ts = np.linspace(0.0, 0.999, 2000)
+    err = max(abs(d(t)[0] - f(t)[0]) for t in ts if d(t) is not None)
+    assert err <= 1e-12
+    assert d.samples > 4 * (dense.N + 1)                   # halved, more than once
+
+
+def test_a_jump_is_refused_not_smoothed():
+    f = lambda t: [1.0 if t > 0.3 else 0.0]                # noqa: E731
+    d = DenseOutput(f, 0.0, 1.0, [1.0])
+    assert d(0.3 + 1e-6) is None and d(0.3 - 1e-6) is None
+    assert d(0.1) == pytest.approx([0.0], abs=1e-14)       # far from it the halves converge
+    assert d(0.8) == pytest.approx([1.0], abs=1e-14)
+
+
+def test_an_unusable_cell_length_is_refused():
+    for H in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="cell length"):
+            DenseOutput(rotation(1.0), 0.0, H, [1.0] * 3)
+
+
+# --- the FMUs at 1 ms steps, through fmpy ----------------------------------------------------
+
+def test_satellite_at_1_ms_steps_is_the_closed_form(satellite_fmu):
+    res = simulate(satellite_fmu, 10.0, 1e-3, start={"m0": 0.1})
+    t = res["time"]
+    body = AxisymmetricFreeBody.from_inertia(mat(res, "J_c")[0], np.eye(3), OMEGA0)
+    R = mat(res, "R")
+    w = vec(res, "omega")
+    att = max(rotation_angle(Ri.T @ body.R(ti)) for ti, Ri in zip(t[::7], R[::7]))
+    w_err = max(np.max(np.abs(wi - body.omega(ti))) for ti, wi in zip(t[::7], w[::7]))
+    assert att <= 1e-13 and w_err <= 1e-13, (att, w_err)
+    v0 = np.sqrt(MU / np.linalg.norm(R0)) * np.array([-1.0, 1.0, 0.0]) / math.sqrt(2)
+    r_err = max(np.linalg.norm(ri - kepler_flow(R0, v0, MU, ti)[0])
+                for ti, ri in zip(t[::97], vec(res, "r")[::97]))
+    assert r_err <= 1e-6                                   # m, of |r| = 4.2e7 m
+    # q is the same rotation as R, with w >= 0; R stays on SO(3)
+    q = vec(res, "q", 4)
+    assert np.all(q[:, 0] >= 0.0)
+    assert max(np.abs(quat_to_rot(qi) - Ri).max() for qi, Ri in zip(q[::7], R[::7])) <= 1e-14
+    assert res["R_orth_err"].max() <= 1e-13
+    # invariants of the torque-free motion
+    T = res["T_rot"]
+    assert np.max(np.abs(T / T[0] - 1.0)) <= 1e-13
+
+
+@pytest.mark.parametrize("omega0", [math.pi, 6 * math.pi], ids=["pi (axis swings to 170 deg)", "6 pi"])
+def test_spinner_at_1_ms_steps_agrees_with_direct_evaluation(spinner_fmu, omega0):
+    start = {"omega0": omega0}
+    fine = simulate(spinner_fmu, 8.0, 1e-3, start=start)
+    coarse = simulate(spinner_fmu, 8.0, 0.5, start=start)          # one flow evaluation per step
+    idx = [int(round(t / 1e-3)) for t in coarse["time"]]
+    assert np.allclose(fine["time"][idx], coarse["time"], rtol=0, atol=1e-12)
+    w_scale = np.abs(vec(coarse, "omega")).max()
+    assert np.abs(mat(fine, "R")[idx] - mat(coarse, "R")).max() <= 1e-12
+    assert np.abs(vec(fine, "omega")[idx] - vec(coarse, "omega")).max() <= 1e-12 * w_scale
+    for angle in ("theta", "psi"):
+        assert np.abs(fine[angle][idx] - coarse[angle]).max() <= 1e-11, angle
+    # psi is continuous (fast near the lowest point, but no 2 pi jumps) and theta's range is
+    # the closed form's nutation band
+    assert np.abs(np.diff(fine["psi"])).max() < 0.05
+    top = LagrangeTop(I1=mat(fine, "J_o")[0][0, 0], I3=mat(fine, "J_o")[0][2, 2], mgL=1.0 * 9.81 * 2.0,
+                      omega3=omega0, theta0=math.radians(30.0))
+    theta_max = max(math.acos(top.u1), math.acos(top.u2))
+    assert fine["theta"].max() == pytest.approx(theta_max, abs=1e-6)
+    E = fine["E"]
+    assert np.max(np.abs(E / E[0] - 1.0)) <= 1e-12
+
+
+def switched_on(t_on: float, stop: float, **values):
+    """Inputs that are 0 before t_on and the given values after (a step between two points)."""
+    names = list(values)
+    dtype = [("time", np.float64)] + [(n, np.float64) for n in names]
+    off, on = (0.0,) * len(names), tuple(values.values())
+    return np.array([(0.0, *off), (t_on, *off), (t_on, *on), (stop, *on)], dtype=dtype)
+
+
+def torque_acts_from(res, t_on):
+    """The first communication point at or after t_on: the step from it holds the new input."""
+    return float(res["time"][np.searchsorted(res["time"], t_on)])
+
+
+def test_a_torque_switched_on_during_dense_output_acts_from_that_time(spinner_fmu, satellite_fmu):
+    # a symmetric top: gravity has no axial torque, so omega_3 = omega0 + tau_3 / I3 (t - t_on)
+    t_on, tau3 = 1.0005, 0.2
+    res = simulate(spinner_fmu, 3.0, 1e-3, inputs=switched_on(t_on, 3.0, **{"tau_ext[3]": tau3}))
+    I3 = mat(res, "J_o")[0][2, 2]
+    t, w3 = res["time"], vec(res, "omega")[:, 2]
+    expected = math.pi + tau3 / I3 * np.clip(t - torque_acts_from(res, t_on), 0.0, None)
+    assert np.abs(w3 - expected).max() <= 1e-9
+    # the plain cube (J = j I): omega = omega0 + tau / j (t - t_on) exactly
+    tau = np.array([1e-4, -2e-4, 5e-5])
+    res = simulate(satellite_fmu, 3.0, 1e-3, inputs=switched_on(
+        t_on, 3.0, **{f"tau_ext[{i + 1}]": float(x) for i, x in enumerate(tau)}))
+    j = mat(res, "J_c")[0][0, 0]
+    dt_on = np.clip(res["time"] - torque_acts_from(res, t_on), 0.0, None)[:, None]
+    assert np.abs(vec(res, "omega") - (OMEGA0 + tau / j * dt_on)).max() <= 1e-10
+
+
+@pytest.mark.parametrize("model, start", [("Satellite", {"m0": 0.1}), ("Spinner", {"omega0": 2 * math.pi})])
+def test_fine_steps_interpolate_instead_of_evaluating(model, start):
+    """In the Python classes (no timing): 2,000 steps of 1 ms cost a few cells of N + 1
+    evaluations each, not 2,000 evaluations of the flow."""
+    if model == "Satellite":
+        from rigidfmu.models.satellite import Satellite as cls
+    else:
+        from rigidfmu.models.spinner import Spinner as cls
+    inst = cls(instance_name="dense", resources=tempfile.mkdtemp(), visible=False, logger=None)
+    for name, value in start.items():
+        setattr(inst, name, value)
+    inst.setup_experiment(0.0)
+    inst.enter_initialization_mode()
+    inst.exit_initialization_mode()
+    for k in range(2000):
+        inst.do_step(k * 1e-3, 1e-3)
+    cells = inst._dense[1]
+    assert cells.samples <= (2.0 / cells.H + 2) * (dense.N + 1)
+    assert cells.samples < 500
