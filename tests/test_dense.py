@@ -166,10 +166,7 @@ def test_a_torque_switched_on_during_dense_output_acts_from_that_time(spinner_fm
     assert np.abs(vec(res, "omega") - (OMEGA0 + tau / j * dt_on)).max() <= 1e-10
 
 
-@pytest.mark.parametrize("model, start", [("Satellite", {"m0": 0.1}), ("Spinner", {"omega0": 2 * math.pi})])
-def test_fine_steps_interpolate_instead_of_evaluating(model, start):
-    """In the Python classes (no timing): 2,000 steps of 1 ms cost a few cells of N + 1
-    evaluations each, not 2,000 evaluations of the flow."""
+def python_instance(model, start):
     if model == "Satellite":
         from rigidfmu.models.satellite import Satellite as cls
     else:
@@ -180,8 +177,38 @@ def test_fine_steps_interpolate_instead_of_evaluating(model, start):
     inst.setup_experiment(0.0)
     inst.enter_initialization_mode()
     inst.exit_initialization_mode()
+    return inst
+
+
+@pytest.mark.parametrize("model, start", [("Satellite", {"m0": 0.1}), ("Spinner", {"omega0": 2 * math.pi})])
+@pytest.mark.parametrize("reset_inputs", [False, True], ids=["inputs untouched", "zero inputs set every step"])
+def test_fine_steps_interpolate_instead_of_evaluating(model, start, reset_inputs):
+    """In the Python classes (no timing): 2,000 steps of 1 ms cost a few cells of N + 1
+    evaluations each, not 2,000 evaluations of the flow; a master that sets the same input
+    values at every step (as fmpy does) does not change that."""
+    inst = python_instance(model, start)
+    torque = [vr for vr, v in inst.vars.items() if v.name.startswith("tau_ext")]
+    advanced = []                                    # direct evaluations of the flow
+    advance = inst.dyn.advance
+    inst.dyn.advance = lambda t: (advanced.append(t), advance(t))[1]
     for k in range(2000):
+        if reset_inputs:
+            inst.set_real(torque, [0.0, 0.0, 0.0])
         inst.do_step(k * 1e-3, 1e-3)
     cells = inst._dense[1]
     assert cells.samples <= (2.0 / cells.H + 2) * (dense.N + 1)
     assert cells.samples < 500
+    assert len(advanced) == 1                        # the first step, which sets the flow up
+
+
+@pytest.mark.parametrize("model", ["Satellite", "Spinner"])
+def test_the_output_table_follows_the_core_order(model):
+    """publish() lays the core's smooth outputs into the table's Real outputs by position: the
+    table must list them in the core's order, with only q, R_orth_err (and t_impact) added."""
+    inst = python_instance(model, {})
+    table = [(v.name, v.shape) for v in inst.VARIABLES if v.causality == "output" and v.type == "Real"]
+    sizes = {"scalar": 1, "vec3": 3, "vec4": 4, "mat3": 9}
+    added = {"q", "R_orth_err", "t_impact"}
+    assert [(n, sizes[shape]) for n, shape in table if n not in added] == list(inst.dyn.SMOOTH_OUTPUTS)
+    out = inst.output_values()
+    assert len(out) == sum(sizes[shape] for _, shape in table)

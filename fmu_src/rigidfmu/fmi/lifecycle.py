@@ -69,6 +69,10 @@ class TableLifecycle:
     def advance(self, t_end: float):
         raise NotImplementedError
 
+    def inputs_differ(self) -> bool:
+        """Whether the inputs differ from those the physics core holds (default: always)."""
+        return True
+
     def apply_inputs(self):
         """Hand the inputs set since the last step to the physics core (default: nothing)."""
 

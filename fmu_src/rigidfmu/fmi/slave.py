@@ -180,8 +180,11 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         self._check_step_args(current_time, step_size)
         if self._inputs_dirty:
             self._check(("input",))
-            self._catch_up()             # the old inputs held until now
-            self.apply_inputs()
+            # a master may set the same values every step (fmpy does): only a change ends the
+            # dense output of the flow in use
+            if self.inputs_differ():
+                self._catch_up()         # the old inputs held until now
+                self.apply_inputs()
             self._inputs_dirty = False
         t_end = self.time + step_size
         if not self._flat:

@@ -129,6 +129,10 @@ class SatelliteModel:
         mp = self.dyn.mp
         self.m_total, self.r_com, self.J_c = mp.m, mp.com.copy(), mp.J.copy()
 
+    def inputs_differ(self) -> bool:
+        d = self.dyn
+        return not (np.array_equal(self.F_ext, d.F_ext) and np.array_equal(self.tau_ext, d.tau_ext))
+
     def apply_inputs(self):
         self.dyn.set_loads(self.F_ext, self.tau_ext)
 

@@ -98,6 +98,9 @@ class SpinnerModel:
         I1 = 0.5 * (J[0, 0] + J[1, 1])
         self.omega_sleep = sleeping_top_threshold(I1, J[2, 2], p.m, p.g, p.L)
 
+    def inputs_differ(self) -> bool:
+        return not np.array_equal(self.tau_ext, self.dyn.tau_ext)
+
     def apply_inputs(self):
         self.dyn.set_torque(self.tau_ext)
 
