@@ -181,24 +181,29 @@ def python_instance(model, start):
 
 
 @pytest.mark.parametrize("model, start", [("Satellite", {"m0": 0.1}), ("Spinner", {"omega0": 2 * math.pi})])
-@pytest.mark.parametrize("reset_inputs", [False, True], ids=["inputs untouched", "zero inputs set every step"])
-def test_fine_steps_interpolate_instead_of_evaluating(model, start, reset_inputs):
+@pytest.mark.parametrize("reset_inputs, t_start", [(False, 0.0), (True, 0.0), (False, 900.0)],
+                         ids=["inputs untouched", "zero inputs set every step", "late in a long run"])
+def test_fine_steps_interpolate_instead_of_evaluating(model, start, reset_inputs, t_start):
     """In the Python classes (no timing): 2,000 steps of 1 ms cost a few cells of N + 1
     evaluations each, not 2,000 evaluations of the flow; a master that sets the same input
-    values at every step (as fmpy does) does not change that."""
+    values at every step (as fmpy does) does not change that, nor does a flow phase of
+    thousands of radians (whose rounding the tail test must tolerate)."""
     inst = python_instance(model, start)
     torque = [vr for vr, v in inst.vars.items() if v.name.startswith("tau_ext")]
     advanced = []                                    # direct evaluations of the flow
     advance = inst.dyn.advance
     inst.dyn.advance = lambda t: (advanced.append(t), advance(t))[1]
+    if t_start:
+        inst.do_step(0.0, t_start)                   # one long step: evaluated directly
+        advanced.clear()
     for k in range(2000):
         if reset_inputs:
             inst.set_real(torque, [0.0, 0.0, 0.0])
-        inst.do_step(k * 1e-3, 1e-3)
+        inst.do_step(t_start + k * 1e-3, 1e-3)
     cells = inst._dense[1]
     assert cells.samples <= (2.0 / cells.H + 2) * (dense.N + 1)
     assert cells.samples < 500
-    assert len(advanced) == 1                        # the first step, which sets the flow up
+    assert len(advanced) == (0 if t_start else 1)    # the first step, which sets the flow up
 
 
 @pytest.mark.parametrize("model", ["Satellite", "Spinner"])

@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 N = 16                    # polynomial degree; N + 1 samples per cell
+EPS = float(np.finfo(float).eps)
 MAX_HALVINGS = 6
 _NODES = [math.cos(math.pi * j / N) for j in range(N + 1)]
 
@@ -58,17 +59,25 @@ def cell_length(rate: float) -> float:
 class DenseOutput:
     """Chebyshev interpolant of ``sample(t) -> list of floats`` on cells [t0 + k H, t0 + (k+1) H].
 
-    ``scale`` gives each value's typical magnitude (the tail test is ``rtol`` times the larger
-    of it and the value's largest sample in the cell);
-    ``samples`` counts the flow evaluations made, for the benchmark and tests.
+    ``scale`` gives each value's typical magnitude: the tail test allows ``rtol`` times the
+    larger of it and the value's largest sample in the cell, and never less than the rounding
+    the samples themselves carry. A flow evaluated at a phase of ``rate |t - t0|`` radians
+    computes its angles to ~eps times that phase, so its values are only that accurate; the
+    floor NOISE_FLOOR eps (1 + phase) keeps a fit from failing on that noise late in a long
+    run. Sub-cells that did not fit are remembered while the steps stay in their cell, so
+    each is fitted at most once. ``samples`` counts the flow evaluations made, for the
+    benchmark and tests.
     """
+    NOISE_FLOOR = 2.0
 
-    def __init__(self, sample, t0: float, H: float, scale, rtol: float = 1e-13):
+    def __init__(self, sample, t0: float, H: float, scale, rtol: float = 1e-13, rate: float = 0.0):
         if not (H > 0.0 and math.isfinite(H)):
             raise ValueError(f"cell length H = {H!r} s must be finite and > 0")
         self.sample, self.t0, self.H = sample, float(t0), float(H)
         self._rtol, self._scale = rtol, np.asarray(scale, dtype=float)
+        self._rate = float(rate)
         self._leaf = None          # (k, lo, hi, a_cell, b_cell, coefficients) of the last cell used
+        self._failed = (None, set())   # (k, sub-cells of cell k that did not fit)
         self.samples = 0
 
     def __call__(self, t: float):
@@ -77,9 +86,10 @@ class DenseOutput:
         leaf = self._leaf
         if not (leaf is not None and leaf[0] == k and (leaf[1] == leaf[3] or t > leaf[1])
                 and (leaf[2] == leaf[4] or t <= leaf[2])):
-            leaf = self._leaf = self._build(k, t)
+            leaf = self._build(k, t)
             if leaf is None:
                 return None
+            self._leaf = leaf
         _, lo, hi, _, _, C = leaf
         # t - lo and hi - t are exact (Sterbenz): x carries no cancellation error of |t|
         x = ((t - lo) - (hi - t)) / (hi - lo)
@@ -93,11 +103,16 @@ class DenseOutput:
     def _build(self, k: int, t: float):
         a = self.t0 + k * self.H
         b = a + self.H
+        if self._failed[0] != k:
+            self._failed = (k, set())
+        failed = self._failed[1]   # sub-cells of cell k already found not to fit
         lo, hi = a, b
         for _ in range(MAX_HALVINGS + 1):
-            C = self._fit(lo, hi)
-            if C is not None:
-                return (k, lo, hi, a, b, C)
+            if (lo, hi) not in failed:
+                C = self._fit(lo, hi)
+                if C is not None:
+                    return (k, lo, hi, a, b, C)
+                failed.add((lo, hi))
             mid = lo + 0.5 * (hi - lo)
             if t <= mid:
                 hi = mid
@@ -106,6 +121,7 @@ class DenseOutput:
         return None
 
     def _fit(self, lo: float, hi: float):
+        """The coefficients on [lo, hi], or None if they fail the tail test."""
         half, centre = 0.5 * (hi - lo), 0.5 * (hi + lo)
         F = np.array([self.sample(centre + half * x) for x in _NODES])
         self.samples += N + 1
@@ -114,5 +130,7 @@ class DenseOutput:
         C = _M @ F
         tail = np.abs(C[N - 1]) + np.abs(C[N])
         # relative to the larger of the given scale and the values themselves (psi grows)
-        tol = self._rtol * np.maximum(self._scale, np.max(np.abs(F), axis=0))
+        magnitude = np.maximum(self._scale, np.max(np.abs(F), axis=0))
+        phase = self._rate * max(abs(lo - self.t0), abs(hi - self.t0))
+        tol = magnitude * max(self._rtol, self.NOISE_FLOOR * EPS * (1.0 + phase))
         return C if bool(np.all(tail <= tol)) else None

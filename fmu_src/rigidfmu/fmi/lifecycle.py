@@ -8,8 +8,16 @@ same messages and call the model hooks at the same places:
 - ExitInitializationMode (:meth:`TableLifecycle._initialize`): the range of every
   parameter and input, ``validate``, ``start``, ``update_outputs``, finite results;
 - DoStep: :meth:`~TableLifecycle._require_initialized`,
-  :meth:`~TableLifecycle._check_step_args`, the inputs' ranges,
+  :meth:`~TableLifecycle._check_step_args`, the inputs' ranges and ``apply_inputs``
+  (FMI 2.0: only after inputs were set, and only if ``inputs_differ``),
   :meth:`~TableLifecycle._advance` (``advance``), ``update_outputs``, finite outputs.
+
+A model with a physics core implements ``output_values`` (its Real outputs as one
+list of floats, in value-reference order); ``update_outputs`` writes them into the
+attributes. The FMI 2.0 adapter keeps the list itself (fmi2GetReal is then a lookup)
+and, where the core offers an exact flow, interpolates it at fine communication
+steps (``publish`` turns the interpolated values into the outputs; see
+:mod:`rigidfmu.core.dense`).
 
 This module imports neither pythonfmu nor pythonfmu3; the adapters translate the
 :class:`FmuError` raised here into their FMI version's status and log.

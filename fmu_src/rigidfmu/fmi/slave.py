@@ -1,10 +1,20 @@
 """The FMI adapter shared by every model: table-driven registration, input checks, XML.
 
 A model subclasses :class:`TableSlave`, lists its interface in ``VARIABLES``
-and implements four hooks: ``validate`` (model-specific checks beyond the
+and implements its hooks: ``validate`` (model-specific checks beyond the
 table's ranges), ``start`` (build the physics core object once parameters are
-final), ``advance`` (integrate to a time) and ``update_outputs``. Everything
-FMI-specific lives here, so the physics core never imports pythonfmu.
+final), ``apply_inputs``/``inputs_differ`` (hand inputs to the core),
+``advance`` (integrate to a time) and ``output_values``/``publish`` (the Real
+outputs as one list; or ``update_outputs`` setting attributes, for a model
+without a core). Everything FMI-specific lives here, so the physics core never
+imports pythonfmu.
+
+Fine communication steps: when the core reports an exact flow
+(``exact_flow_key``/``exact_sampler``), a step at least DENSE_MIN_STEPS_PER_CELL
+times shorter than a Chebyshev cell takes its outputs from the interpolant
+(:mod:`rigidfmu.core.dense`) and leaves the core behind; the core catches up
+(one exact evaluation) before anything else needs it: a changed input, a longer
+step, fmi2GetFMUstate.
 """
 from __future__ import annotations
 
@@ -84,7 +94,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         # value-reference order: fmi2GetReal of them is a list lookup, not one call per value
         self._flat = type(self).output_values is not TableLifecycle.output_values
         self._behind = False         # dyn lags self.time: the last steps were dense output
-        self._dense = None           # (flow key, DenseOutput) of the exact flow in use
+        self._dense = None           # (flow key, DenseOutput, finish) of the exact flow in use
         self._rows = {}
         n_out = 0
         for var in self.VARIABLES:
@@ -229,7 +239,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         if cached is None or cached[0] is not key:
             try:
                 t0, rate, sample, scale, finish = self.dyn.exact_sampler()
-                dense = DenseOutput(sample, t0, cell_length(rate), scale)
+                dense = DenseOutput(sample, t0, cell_length(rate), scale, rate=rate)
             except (ValueError, ArithmeticError):
                 dense = finish = None    # extreme values: the direct path reports what fails
             cached = self._dense = (key, dense, finish)
