@@ -165,47 +165,60 @@ def satellite_errors(r, R, t, J, v0):
     return float(np.linalg.norm(r - r_exact)), rotation_angle(R.T @ body.R(t))
 
 
+# With the gravity gradient on, the attitude's error grows linearly (a phase error) with the
+# integrator's tolerance: at 500 s the default 1e-10 errs ~1e-8 rad against DOP853 at rtol 1e-13,
+# tolerance 1e-12 ~1e-10 rad. The comparison runs the FMU at GG_TOLERANCE and DOP853 at the
+# loosest rtol that is as accurate, both against DOP853 at rtol 1e-13 (which agrees with rtol
+# 1e-14 to ~2e-11 rad there), over GG_HORIZON in either mode: the FMU alone needs ~1 min for it.
+GG_TOLERANCE = 1e-12
+GG_HORIZON = 500.0
+
+
 def target_long_horizon(fmus, dop_horizon, repeats):
     fmu = fmus["Satellite"]
     v0 = np.array([-1.0, 1.0, 0.0]) / math.sqrt(2) * math.sqrt(MU / np.linalg.norm(R0))
     T = kepler_period(np.linalg.norm(R0), MU)
+    y0 = np.concatenate((R0, v0, np.eye(3).ravel(), OMEGA0))
     out = {}
     for gg in (False, True):
         start = {"m0": 0.1, "gravity_gradient": gg}
-        horizon = T if not gg else dop_horizon
+        horizon = T if not gg else GG_HORIZON
+        tol = GG_TOLERANCE if gg else None
         times = []
-        for _ in range(repeats):
+        for _ in range(repeats if not gg else 1):
             t0 = time.perf_counter()
-            res = simulate(fmu, horizon, 10.0, start=start)
+            res = simulate(fmu, horizon, 10.0, start=start, tol=tol)
             times.append(time.perf_counter() - t0)
         J = mat(res, "J_c")[0]
         r_end, R_end = vec(res, "r")[-1], mat(res, "R")[-1]
-        y0 = np.concatenate((R0, v0, np.eye(3).ravel(), OMEGA0))
         rhs = satellite_rhs(J, gg)
         if not gg:
             pos_err, att_err = satellite_errors(r_end, R_end, horizon, J, v0)
             y, dop_time, nfev = dop853(rhs, y0, dop_horizon, 1e-12, 1e-12 * np.abs(y0) + 1e-14)
             dop_pos, dop_att = satellite_errors(y[0:3], y[6:15].reshape(3, 3), dop_horizon, J, v0)
+            dop_rtol, dop_horizon_used = 1e-12, dop_horizon
             reference = "closed form (Kepler + torque-free axisymmetric body)"
         else:
-            # a tight reference: DOP853 at rtol 1e-13 over the same horizon
             y_ref, _, _ = dop853(rhs, y0, horizon, 1e-13, 1e-13 * np.abs(y0) + 1e-15)
             pos_err = float(np.linalg.norm(r_end - y_ref[0:3]))
             att_err = rotation_angle(R_end.T @ y_ref[6:15].reshape(3, 3))
-            y, dop_time, nfev = dop853(rhs, y0, dop_horizon, 1e-10, 1e-10 * np.abs(y0) + 1e-12)
-            dop_pos = float(np.linalg.norm(y[0:3] - y_ref[0:3]))
-            dop_att = rotation_angle(y[6:15].reshape(3, 3).T @ y_ref[6:15].reshape(3, 3))
+            for dop_rtol in (1e-10, 1e-11, 1e-12):      # the loosest as accurate as the FMU
+                y, dop_time, nfev = dop853(rhs, y0, horizon, dop_rtol, dop_rtol * np.abs(y0) + dop_rtol * 1e-2)
+                dop_pos = float(np.linalg.norm(y[0:3] - y_ref[0:3]))
+                dop_att = rotation_angle(y[6:15].reshape(3, 3).T @ y_ref[6:15].reshape(3, 3))
+                if dop_att <= att_err:
+                    break
+            dop_horizon_used = horizon
             reference = "DOP853 at rtol 1e-13"
         fmu_rate = statistics.median(times) / horizon
-        dop_rate = dop_time / dop_horizon
-        speedup = dop_rate / fmu_rate
+        speedup = (dop_time / dop_horizon_used) / fmu_rate
         passed = pos_err <= 1e-3 and att_err <= 1e-8 and speedup >= 100
         out["gravity_gradient_on" if gg else "gravity_gradient_off"] = dict(
-            horizon_s=horizon, fmu_wall_s=statistics.median(times), position_error_m=pos_err,
-            attitude_error_rad=att_err, reference=reference, dop853_horizon_s=dop_horizon,
-            dop853_wall_s=dop_time, dop853_nfev=nfev, dop853_position_error_m=dop_pos,
-            dop853_attitude_error_rad=dop_att, speedup_per_simulated_second=speedup, target=100,
-            passed=passed)
+            horizon_s=horizon, fmu_tolerance=tol or "default (1e-10)", fmu_wall_s=statistics.median(times),
+            position_error_m=pos_err, attitude_error_rad=att_err, reference=reference,
+            dop853_rtol=dop_rtol, dop853_horizon_s=dop_horizon_used, dop853_wall_s=dop_time,
+            dop853_nfev=nfev, dop853_position_error_m=dop_pos, dop853_attitude_error_rad=dop_att,
+            speedup_per_simulated_second=speedup, target=100, passed=passed)
     return out
 
 
@@ -292,8 +305,11 @@ def target_memory(fmus, n_steps):
 def target_growth(fmus, base_horizon):
     """Wall time against simulated horizon (1x, 10x, 100x): the fitted exponent should be ~1."""
     out = {}
-    for name, start, dt in (("Satellite", {"m0": 0.1}, 1.0), ("Spinner", {"omega0": 4 * math.pi}, 0.1)):
-        horizons = [base_horizon, 10 * base_horizon, 100 * base_horizon]
+    # horizons of 10 to 1000 steps and more: with fewer, what a step costs is lost in the noise of
+    # the fixed cost (the satellite's exact flows make a 1 s step cost ~0.1 ms)
+    for name, start, dt, base in (("Satellite", {"m0": 0.1}, 1.0, 10 * base_horizon),
+                                  ("Spinner", {"omega0": 4 * math.pi}, 0.1, base_horizon)):
+        horizons = [base, 10 * base, 100 * base]
 
         def wall(h):
             t0 = time.perf_counter()

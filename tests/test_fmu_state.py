@@ -105,6 +105,8 @@ def vec(name, values):
 
 
 LEO = {**vec("r0", [7000e3, 0.0, 0.0]), **vec("v0", [0.0, math.sqrt(MU / 7000e3), 0.0])}
+ASYMMETRIC = {"inertia_from_geometry": False, "J_body[1,1]": 0.004, "J_body[2,2]": 0.005,
+              "J_body[3,3]": 0.007, "J_body[1,2]": 0.0004}
 
 
 def f_ext_after(k0, force):
@@ -115,10 +117,11 @@ def f_ext_after(k0, force):
 SATELLITE_CASES = {
     "exact flows (plain cube)": ({}, None, 0.5),
     "exact axisymmetric flow (corner mass)": ({"m0": 0.1}, None, 0.5),
-    "Lie-group RK with gravity gradient": ({"m0": 0.1, "gravity_gradient": True, **LEO}, None, 0.5),
+    "gravity gradient on the axisymmetric body (interaction-picture collocation)": (
+        {"m0": 0.1, "gravity_gradient": True, **LEO}, None, 0.5),
+    "Lie-group RK with gravity gradient": ({"gravity_gradient": True, **LEO, **ASYMMETRIC}, None, 0.5),
     "coupled integrator": ({"m0": 0.1, "integrator": 1}, None, 0.5),
-    "asymmetric body": ({"inertia_from_geometry": False, "J_body[1,1]": 0.004, "J_body[2,2]": 0.005,
-                         "J_body[3,3]": 0.007, "J_body[1,2]": 0.0004}, None, 0.5),
+    "asymmetric body": (ASYMMETRIC, None, 0.5),
     "force switched on mid-run": ({"m0": 0.1}, f_ext_after(3, [1e-3, 0.0, 2e-3]), 0.5),
     "dense output at 1 ms steps": ({"m0": 0.1}, None, 1e-3),
     "torque switched on during dense output": ({"m0": 0.1}, lambda k: vec(

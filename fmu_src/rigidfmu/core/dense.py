@@ -100,6 +100,23 @@ class DenseOutput:
             basis.append(t_cur)
         return np.dot(basis, C).tolist()
 
+    def many(self, ts) -> np.ndarray:
+        """The values at the increasing times ts as an array (len(ts), m): one evaluation on
+        the cell when they all lie in it, else one at a time (None where a fit fails)."""
+        first = self(ts[0])
+        leaf = self._leaf
+        last = self(ts[-1])
+        if first is None or last is None or self._leaf is not leaf:
+            return np.array([self(t) for t in ts])
+        _, lo, hi, _, _, C = leaf
+        ts = np.asarray(ts, dtype=float)
+        x = ((ts - lo) - (hi - ts)) / (hi - lo)
+        T = np.empty((len(ts), N + 1))
+        T[:, 0], T[:, 1] = 1.0, x
+        for j in range(2, N + 1):
+            T[:, j] = 2.0 * x * T[:, j - 1] - T[:, j - 2]
+        return T @ C
+
     def _build(self, k: int, t: float):
         a = self.t0 + k * self.H
         b = a + self.H

@@ -22,7 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import inertia
+from . import gravity_gradient, inertia
+from .dense import DenseOutput, cell_length
+from .gravity_gradient import GravityGradientAxisymmetric
 from .integrators import LieDP45, check_step_budget, kepler_flow
 from .so3 import cross, quat_to_rot, rot_to_quat
 from .theory import AxisymmetricFreeBody
@@ -101,6 +103,8 @@ class SatelliteDynamics:
         I = inertia.principal_moments(self.J)
         self.axisymmetric = bool(min(I[1] - I[0], I[2] - I[1]) <= _AXISYMMETRY_RTOL * I[2])
         self._free = None  # (t_epoch, AxisymmetricFreeBody) while the exact attitude flow is in use
+        self._gg = None    # GravityGradientAxisymmetric while that scheme is in use
+        self._orbit_cells = None   # Chebyshev cells of the Kepler flow from _epoch (gravity gradient)
         self.F_ext = np.zeros(3)
         self.tau_ext = np.zeros(3)
         self.impacted = False
@@ -219,6 +223,7 @@ class SatelliteDynamics:
             self.F_ext, self.tau_ext = F_ext.copy(), tau_ext.copy()
             self._rot.invalidate()
             self._free = None      # an exact flow restarts from the state where the loads change
+            self._gg = None
             if self._all is not None:
                 self._all.invalidate()
 
@@ -229,20 +234,59 @@ class SatelliteDynamics:
     def _torque_free(self) -> bool:
         return not np.any(self.tau_ext != 0.0) and (self.isotropic or not self.p.gravity_gradient)
 
+    def _gravity_gradient_scheme(self) -> bool:
+        """The gravity gradient is the only torque on an axisymmetric body: the free precession
+        is exact and only the torque's effect is integrated (core.gravity_gradient)."""
+        return (self.scheme == SCHEME_SPLIT and self.axisymmetric and self.p.gravity_gradient
+                and not self.isotropic and not np.any(self.tau_ext != 0.0))
+
     def _advance_rotation(self, t_stop):
         """Attitude to t_stop: the exact torque-free flow of an axisymmetric body where it
-        applies (evaluated from its epoch, so nothing accumulates), the RKMK integrator otherwise."""
+        applies (evaluated from its epoch, so nothing accumulates), the interaction-picture
+        collocation under the gravity gradient alone, the RKMK integrator otherwise."""
         rot = self._rot
         if self.scheme == SCHEME_SPLIT and self.axisymmetric and self._torque_free():
             if self._free is None:
                 self._free = (rot.t, AxisymmetricFreeBody.from_inertia(self.J, rot.R, rot.x, 1e-12))
             t_ep, body = self._free
             R, omega = body.state(t_stop - t_ep)
-            rot.t, rot.x, rot.q = t_stop, omega, rot_to_quat(R)
-            rot.invalidate()
-        else:
+        elif self._gravity_gradient_scheme():
             self._free = None
+            if self._gg is None:
+                body = AxisymmetricFreeBody.from_inertia(self.J, rot.R, rot.x, 1e-12)
+                if self._epoch_rp is None:
+                    self._epoch_rp = self._periapsis_radius()
+                self._gg = GravityGradientAxisymmetric(
+                    body.I1, body.I3, body.e, self.mu, self._orbit_positions,
+                    max(self._epoch_rp, self.p.R_earth), rot.t, rot.R, rot.x)
+            self._gg.advance(t_stop)
+            R, omega = self._gg.attitude()
+        else:
+            self._free = self._gg = None
             rot.advance(t_stop, self._h_hint(), max_steps=self.max_steps)
+            return
+        rot.t, rot.x, rot.q = t_stop, omega, rot_to_quat(R)
+        rot.invalidate()
+
+    def _orbit_positions(self, ts) -> np.ndarray:
+        """r at the increasing times ts, (len(ts), 3): Chebyshev cells of the Kepler flow (one
+        Kepler solve per cell instead of one per time; see core.dense), exact where they fail."""
+        cells = self._orbit_cells
+        if cells is None or cells.epoch is not self._epoch:
+            t_ep, r_ep, v_ep = self._epoch
+            rn = float(np.linalg.norm(r_ep))
+            rp = max(self._periapsis_radius(), 1e-3 * rn)
+            rate = float(np.linalg.norm(cross(r_ep, v_ep))) / rp ** 2 + 1e-12
+            cells = self._orbit_cells = DenseOutput(lambda t: self.orbit_at(t)[0].tolist(), t_ep,
+                                                    cell_length(rate), [rn] * 3, rate=rate)
+            cells.epoch = self._epoch
+        try:
+            r = cells.many(ts)
+            if r.dtype == float:
+                return r
+        except (ValueError, ArithmeticError):
+            pass
+        return np.array([self.orbit_at(t)[0] for t in ts])
 
     def advance(self, t_end: float) -> bool:
         """Advance to ``t_end``; False if the satellite hit the Earth first (state frozen there)."""
@@ -277,6 +321,14 @@ class SatelliteDynamics:
             return integ.steps_estimate(t_end - self.t, self._h_hint())
         if self.scheme == SCHEME_SPLIT and self.axisymmetric and self._torque_free():
             return 0.0
+        if self._gravity_gradient_scheme():
+            if self._gg is not None:
+                return self._gg.steps_estimate(t_end)
+            body = AxisymmetricFreeBody.from_inertia(self.J, np.eye(3), self.omega, 1e-12)
+            rp = self._periapsis_radius() if self._epoch_rp is None else self._epoch_rp
+            h = gravity_gradient.max_step(body.I1, body.I3, self.mu, max(rp, self.p.R_earth),
+                                          float(np.linalg.norm(self.J @ self.omega)))
+            return gravity_gradient.steps_for(t_end - self.t, h)
         return self._rot.steps_estimate(t_end - self.t, self._h_hint())
 
     def _advance_coupled(self, t_end):
@@ -294,7 +346,7 @@ class SatelliteDynamics:
         # hand the attitude back so both schemes continue from one state
         rot.t, rot.x, rot.q, rot.h = self.t, x[6:9].copy(), self._all.q.copy(), self._all.h
         rot.invalidate()
-        self._free = None
+        self._free = self._gg = None
         self._epoch = (self.t, self.r.copy(), self.v.copy())
         self._epoch_rp = None
         if not ok:
@@ -327,6 +379,7 @@ class SatelliteDynamics:
             "impacted": bool(self.impacted), "t_impact": self.t_impact,
             "epoch": {"t": t_ep, "r": r_ep.tolist(), "v": v_ep.tolist()},
             "epoch_rp": self._epoch_rp, "free": free,
+            "gg": None if self._gg is None else self._gg.get_state(),
             "rot": self._rot.get_state(),
             "all": None if self._all is None else self._all.get_state(),
         }
@@ -355,6 +408,8 @@ class SatelliteDynamics:
         self._free = None if f is None else (float(f["t"]), AxisymmetricFreeBody(
             float(f["I1"]), float(f["I3"]), np.array(f["e"], dtype=float),
             np.array(f["R0"], dtype=float), np.array(f["omega0"], dtype=float)))
+        g = s["gg"]
+        self._gg = None if g is None else GravityGradientAxisymmetric.from_state(g, self._orbit_positions)
         self._rot.set_state(s["rot"])
         a = s["all"]
         if a is None:

@@ -269,10 +269,10 @@ class SpinnerDynamics:
 
         # |omega|^2 <= 2 T / min(I1, I3) with the kinetic energy T = E - mgL u largest at the
         # lowest point u1 of the nutation band; the nutation itself adds its rate lam
-        w0 = sample(flow.t0)[9:12]
+        R0, w0, _ = flow.state(flow.t0)
         J = self._J_rows
         T0 = 0.5 * (J[0][0] * (w0[0] ** 2 + w0[1] ** 2) + J[2][2] * w0[2] ** 2)
-        u0 = flow.state(flow.t0)[0][2][2]
+        u0 = R0[2][2]
         T_max = T0 + self.mgL * max(u0 - flow.u1, 0.0)
         w_max = math.sqrt(2.0 * T_max / min(J[0][0], J[2][2]))
         rate = w_max + 2.0 * flow.lam + 1e-9

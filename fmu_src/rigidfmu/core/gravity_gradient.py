@@ -1,0 +1,220 @@
+"""Attitude of an axisymmetric body under the gravity-gradient torque: the free precession
+exactly, the torque's effect by Gauss-Legendre collocation in the interaction picture.
+
+For J = I1 (I - e e^T) + I3 e e^T the gravity-gradient torque (Hughes 1986, eq. 8.1.11)
+
+    tau = 3 mu / r^5  r_b x (J r_b) = 3 mu (I3 - I1) / r^5 (s . r)(r x s)   (inertial),   s = R e,
+
+has no component along the symmetry axis, so omega_3 = e . omega stays constant and the
+attitude factors exactly into a precession U and a uniform spin about e:
+
+    R(t) = U(t) R0 exp(c (t - t0) hat(e)),   c = omega_3 (1 - I3 / I1),
+    U' = hat(L / I1) U,   U(t0) = I,   L' = tau(U s0, r(t)),   s0 = R0 e,
+
+with L the inertial angular momentum and omega = R^T L / I1 + c e (both follow from
+omega_inertial = L / I1 + c s). Without the torque U = exp((t - t0) hat(L) / I1): the exact
+free flow. With it, each step [t_k, t_k + h] factors out the free precession about the step's
+initial L_k exactly (Lawson 1967, "Generalized Runge-Kutta processes for stable systems with
+large Lipschitz constants"; the interaction picture),
+
+    U = F(t) exp(hat(theta)) U_k,   F(t) = exp((t - t_k) hat(L_k) / I1),
+    Delta L' = tau(F exp(hat theta) U_k s0, r(t)),   theta' = dexp^-1_theta(F^T Delta L / I1),
+
+and integrates the small remainder (Delta L ~ 1e-8 |L| per second for a 0.5 m cube in GEO,
+theta ~ 1e-7 rad per step) by the 16-stage Gauss-Legendre collocation method (order 32 at the
+step's end; Hairer, Lubich & Wanner, *Geometric Numerical Integration*, 2006, sec. II.1.3),
+solved by two fixed-point sweeps: the coupling between the two is of the torque's relative size.
+
+Why not a Runge-Kutta method on the whole motion: its truncation error in the precession phase
+has one sign, step after step, and grows linearly (~1e-8 rad after 500 s at tolerance 1e-10);
+here the precession itself is exact and what is integrated oscillates, so its errors do not
+add up. The step spans STEP_PHASE radians of precession, so the torque's stage values (it
+oscillates at twice the precession rate) are resolved to ~1e-7 and its integral to rounding.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.polynomial import legendre as _legendre
+
+STAGES = 16
+STEP_PHASE = 4.0          # radians of precession per step: h |L| / I1
+STEP_THETA = 1e-5         # rad: the torque turns the body by at most ~this per step, relative to
+                          # the frozen precession, so two fixed-point sweeps converge (error ~theta^2)
+
+
+def gauss_collocation(n: int):
+    """(c, b, A) of the n-stage Gauss-Legendre collocation method on [0, 1]:
+    A[i, j] = int_0^{c_i} l_j, b[j] = int_0^1 l_j with l_j the Lagrange polynomials on c."""
+    x, w = _legendre.leggauss(n)
+    V_inv = np.linalg.inv(_legendre.legvander(x, n - 1))     # column j: l_j in Legendre terms
+    A = np.empty((n, n))
+    for j in range(n):
+        antiderivative = _legendre.legint(V_inv[:, j], lbnd=-1.0)
+        A[:, j] = 0.5 * _legendre.legval(x, antiderivative)  # ds = dx / 2
+    return 0.5 * (x + 1.0), 0.5 * w, A
+
+
+_C, _B, _A = gauss_collocation(STAGES)
+
+
+def _hat(v) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _cross_rows(a, b) -> np.ndarray:
+    """Row-wise a x b of two (n, 3) arrays (np.cross costs ~10x more on arrays this small)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.column_stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
+def _rotate(v, axis, axis_hat, cos, sin):
+    """Rodrigues' rotation of the rows of v about the unit axis by the angles (cos, sin)."""
+    along = (v @ axis)[:, None] * axis
+    return v * cos[:, None] + (v @ axis_hat.T) * sin[:, None] + along * (1.0 - cos)[:, None]
+
+
+def _quat_axis_angle(axis, angle):
+    h = 0.5 * angle
+    s = math.sin(h)
+    return (math.cos(h), axis[0] * s, axis[1] * s, axis[2] * s)
+
+
+def _quat_vec(v):
+    """The unit quaternion of the rotation vector v (exp of hat(v))."""
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if n < 1e-8:                       # series: exact to rounding for such small angles
+        return (1.0 - n * n / 8.0, 0.5 * v[0], 0.5 * v[1], 0.5 * v[2])
+    return _quat_axis_angle((v[0] / n, v[1] / n, v[2] / n), n)
+
+
+def _qmul(p, q):
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw)
+
+
+def _quat_rot(q) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
+
+
+def max_step(I1, I3, mu, r_min, L_norm) -> float:
+    """The longest step: STEP_PHASE of precession at |L| / I1, and a turn of at most STEP_THETA
+    by the torque, tau_max h^2 / (2 I1) with tau_max = 3 mu |I3 - I1| / (2 r_min^3)."""
+    rate = L_norm / I1
+    h_phase = STEP_PHASE / rate if rate > 0.0 else math.inf
+    tau_max = 1.5 * mu * abs(I3 - I1) / r_min ** 3
+    h_torque = math.sqrt(2.0 * I1 * STEP_THETA / tau_max) if tau_max > 0.0 else math.inf
+    return min(h_phase, h_torque)
+
+
+def steps_for(span: float, h_max: float) -> float:
+    if span <= 0.0:
+        return 0.0
+    return float(math.ceil(span / h_max)) if math.isfinite(h_max) else 1.0
+
+
+class GravityGradientAxisymmetric:
+    """The attitude of an axisymmetric body (moments I1, I1, I3 about the body axis e) under
+    the gravity gradient of a point mass mu along the orbit ``positions(times) -> (n, 3)``,
+    from attitude R0 and body rate omega0 at t0."""
+
+    def __init__(self, I1, I3, e, mu, positions, r_min, t0, R0, omega0):
+        self.I1, self.I3 = float(I1), float(I3)
+        self.e = np.asarray(e, dtype=float)
+        self.mu = float(mu)
+        self.positions = positions
+        self.r_min = float(r_min)     # closest approach of the orbit: bounds the torque
+        self.t0 = float(t0)
+        self.R0 = np.asarray(R0, dtype=float)
+        self.omega0 = np.asarray(omega0, dtype=float)
+        self.c = float(self.e @ self.omega0) * (1.0 - self.I3 / self.I1)
+        self._k = 3.0 * self.mu * (self.I3 - self.I1)
+        self._s0 = self.R0 @ self.e
+        J = self.I1 * np.eye(3) + (self.I3 - self.I1) * np.outer(self.e, self.e)
+        # the state: time, inertial angular momentum, U as a unit quaternion
+        self.t = self.t0
+        self.L = self.R0 @ (J @ self.omega0)
+        self.qU = (1.0, 0.0, 0.0, 0.0)
+
+    def max_step(self) -> float:
+        return max_step(self.I1, self.I3, self.mu, self.r_min, float(np.linalg.norm(self.L)))
+
+    def steps_estimate(self, t_end: float) -> float:
+        """The number of steps advance(t_end) takes."""
+        return steps_for(t_end - self.t, self.max_step())
+
+    def advance(self, t_end: float):
+        """Equal steps of at most max_step() to exactly t_end."""
+        span = t_end - self.t
+        if span <= 0.0:
+            return
+        h_max = self.max_step()
+        n = 1 if not math.isfinite(h_max) else max(1, math.ceil(span / h_max))
+        t_start = self.t
+        for i in range(n):
+            t_next = t_end if i == n - 1 else t_start + span * (i + 1) / n
+            self._step(t_next - self.t)
+
+    def _step(self, h: float):
+        t, L = self.t, self.L
+        Om = L / self.I1
+        w = float(np.linalg.norm(Om))
+        axis = Om / w if w > 0.0 else np.array([0.0, 0.0, 1.0])
+        phi = w * h * _C
+        cos, sin = np.cos(phi), np.sin(phi)
+        r = self.positions(t + h * _C)
+        r2 = np.einsum("ij,ij->i", r, r)
+        kappa = self._k / (r2 * r2 * np.sqrt(r2))
+        axis_hat = _hat(axis)
+        p = _quat_rot(self.qU) @ self._s0
+        p_hat = _hat(p)
+        theta = np.zeros((STAGES, 3))
+        for _ in range(2):                               # fixed-point sweeps
+            # exp(hat theta) p to second order (theta <= STEP_THETA): theta x p = theta hat(p)
+            tp = theta @ p
+            tt = np.einsum("ij,ij->i", theta, theta)
+            q = p + theta @ p_hat + 0.5 * (theta * tp[:, None] - p * tt[:, None])
+            s = _rotate(q, axis, axis_hat, cos, sin)
+            torque = (kappa * np.einsum("ij,ij->i", s, r))[:, None] * _cross_rows(r, s)
+            dL = h * (_A @ torque)
+            a = _rotate(dL, axis, axis_hat, cos, -sin) / self.I1       # F^T Delta L / I1
+            a = a - 0.5 * _cross_rows(theta, a)          # dexp^-1 to first order (theta ~ 1e-7)
+            theta = h * (_A @ a)
+        dL_end = h * (_B @ torque)
+        theta_end = h * (_B @ a)
+        # U_{k+1} = F(h) exp(hat theta_end) U_k, as quaternions (kept at unit norm)
+        q = _qmul(_quat_axis_angle(axis, w * h), _qmul(_quat_vec(theta_end), self.qU))
+        n = math.sqrt(sum(x * x for x in q))
+        self.qU = tuple(x / n for x in q)
+        self.L = L + dL_end
+        self.t = t + h
+
+    def attitude(self):
+        """(R, omega) at the current time."""
+        U = _quat_rot(self.qU)
+        angle = self.c * (self.t - self.t0)
+        spin = _quat_rot(_quat_axis_angle(self.e, angle))
+        R = U @ self.R0 @ spin
+        return R, R.T @ self.L / self.I1 + self.c * self.e
+
+    # --- snapshot (FMU state) ---------------------------------------------------------------
+    def get_state(self) -> dict:
+        return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "mu": self.mu,
+                "r_min": self.r_min, "t0": self.t0,
+                "R0": self.R0.tolist(), "omega0": self.omega0.tolist(), "t": self.t,
+                "L": self.L.tolist(), "qU": list(self.qU)}
+
+    @classmethod
+    def from_state(cls, s: dict, positions) -> "GravityGradientAxisymmetric":
+        g = cls(s["I1"], s["I3"], s["e"], s["mu"], positions, s["r_min"], s["t0"], s["R0"],
+                s["omega0"])
+        g.t, g.L, g.qU = float(s["t"]), np.array(s["L"], dtype=float), tuple(float(x) for x in s["qU"])
+        return g
