@@ -26,7 +26,7 @@ from . import gravity_gradient, inertia
 from .dense import DenseOutput, cell_length
 from .gravity_gradient import GravityGradientAxisymmetric
 from .integrators import LieDP45, check_step_budget, kepler_flow
-from .so3 import cross, quat_to_rot, rot_to_quat
+from .so3 import cross, quat_to_rot9, rot9_to_quat
 from .theory import AxisymmetricFreeBody
 
 SCHEME_SPLIT = 0     # exact flows where they exist (Kepler orbit, torque-free axisymmetric
@@ -265,7 +265,7 @@ class SatelliteDynamics:
             self._free = self._gg = None
             rot.advance(t_stop, self._h_hint(), max_steps=self.max_steps)
             return
-        rot.t, rot.x, rot.q = t_stop, omega, rot_to_quat(R)
+        rot.t, rot.x, rot.q = t_stop, omega, np.array(rot9_to_quat(R.ravel().tolist()))
         rot.invalidate()
 
     def _orbit_positions(self, ts) -> np.ndarray:
@@ -434,7 +434,7 @@ class SatelliteDynamics:
 
     def smooth_outputs(self) -> list:
         """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
-        return self._smooth(self.r.tolist(), self.v.tolist(), quat_to_rot(self.q).tolist(),
+        return self._smooth(self.r.tolist(), self.v.tolist(), quat_to_rot9(self.q.tolist()),
                             self.omega.tolist())
 
     def _smooth(self, r, v, R, w) -> list:
@@ -445,7 +445,7 @@ class SatelliteDynamics:
         h1 = J10 * w0 + J11 * w1 + J12 * w2
         h2 = J20 * w0 + J21 * w1 + J22 * w2
         T_rot = 0.5 * (w0 * h0 + w1 * h1 + w2 * h2)
-        (R00, R01, R02), (R10, R11, R12), (R20, R21, R22) = R
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
         Ls0 = R00 * h0 + R01 * h1 + R02 * h2
         Ls1 = R10 * h0 + R11 * h1 + R12 * h2
         Ls2 = R20 * h0 + R21 * h1 + R22 * h2
@@ -484,7 +484,7 @@ class SatelliteDynamics:
         def sample(t):
             r, v = kepler_flow(r_ep, v_ep, mu, t - t_ep)
             R, w = body.state(t - t_f)
-            return self._smooth(r.tolist(), v.tolist(), R.tolist(), w.tolist())
+            return self._smooth(r.tolist(), v.tolist(), R.ravel().tolist(), w.tolist())
 
         # R = exp(t L/I1) R0 exp(t lam e): the attitude turns at most |L|/I1 + |lam|; the orbit
         # at most h / r_p^2 (at periapsis)

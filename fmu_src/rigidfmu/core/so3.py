@@ -164,6 +164,14 @@ def rotation_angle(R) -> float:
 # --- the same on plain floats: a rotation as 9 numbers, row by row --------------------------
 # (per communication step numpy's per-call cost exceeds the arithmetic on 3x3 matrices)
 
+def quat_to_rot9(q) -> list:
+    """quat_to_rot as 9 floats row by row."""
+    w, x, y, z = q
+    return [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]
+
+
 def rot9_to_quat(R) -> list:
     """rot_to_quat for a rotation given as 9 floats row by row; a list (w, x, y, z), w >= 0."""
     R00, R01, R02, R10, R11, R12, R20, R21, R22 = R

@@ -25,7 +25,7 @@ import numpy as np
 from . import inertia
 from .integrators import LieDP45, check_step_budget
 from .lagrange_flow import DegenerateTop, flow_from_state
-from .so3 import cross, quat_to_rot, rot_to_quat
+from .so3 import cross, quat_to_rot, quat_to_rot9, rot9_to_quat, rot_to_quat
 
 SCHEME_EXACT = 0     # the exact Lagrange-top flow where it applies, DP5(4)-RKMK otherwise
 SCHEME_RK = 1        # DP5(4)-RKMK throughout (the general, plain scheme)
@@ -94,6 +94,8 @@ class SpinnerDynamics:
         self.J = p.J_o
         self.J_inv = np.linalg.inv(self.J)
         self._J_rows = tuple(tuple(row) for row in self.J.tolist())   # plain floats for outputs
+        (J00, J01, J02), (_, J11, J12), _ = self._J_rows
+        self._symmetric = J00 == J11 and J01 == 0.0 and J02 == 0.0 and J12 == 0.0   # about the rod
         self.mgL = p.m * p.g * p.L
         self.tau_ext = np.zeros(3)
         R0 = euler_zxz_to_rot(psi0, theta0)
@@ -128,9 +130,7 @@ class SpinnerDynamics:
     def _exact_flow(self):
         """The Lagrange-top flow through the current state, if the exact solution applies:
         no applied torque, gravity, and a mass distribution symmetric about the rod."""
-        J = self.J
-        symmetric = (J[0, 0] == J[1, 1] and J[0, 1] == 0.0 and J[0, 2] == 0.0 and J[1, 2] == 0.0)
-        if self.scheme != SCHEME_EXACT or np.any(self.tau_ext != 0.0) or not symmetric:
+        if self.scheme != SCHEME_EXACT or not self._symmetric or np.any(self.tau_ext != 0.0):
             self._flow = None
             return None
         if self._flow is None:
@@ -152,7 +152,7 @@ class SpinnerDynamics:
         if flow is not None and t_end > self.t:
             R, omega, psi = flow.state(t_end)
             rot = self._rot
-            rot.t, rot.x, rot.q = t_end, np.array(omega), rot_to_quat(np.array(R))
+            rot.t, rot.x, rot.q = t_end, np.array(omega), np.array(rot9_to_quat(R[0] + R[1] + R[2]))
             rot.invalidate()
             self.psi, self.t = psi, t_end
             return
@@ -223,7 +223,7 @@ class SpinnerDynamics:
 
     def smooth_outputs(self) -> list:
         """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
-        return self._smooth(quat_to_rot(self.q).ravel().tolist(), self.omega.tolist(), self.psi)
+        return self._smooth(quat_to_rot9(self.q.tolist()), self.omega.tolist(), self.psi)
 
     def _smooth(self, R, w, psi) -> list:
         # plain floats: with 3-vectors numpy's per-call cost exceeds the arithmetic
