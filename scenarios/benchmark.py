@@ -165,16 +165,34 @@ def satellite_errors(r, R, t, J, v0):
     return float(np.linalg.norm(r - r_exact)), rotation_angle(R.T @ body.R(t))
 
 
-# With the gravity gradient on, the attitude's error grows linearly (a phase error) with the
-# integrator's tolerance: at 500 s the default 1e-10 errs ~1e-8 rad against DOP853 at rtol 1e-13,
-# tolerance 1e-12 ~1e-10 rad. The comparison runs the FMU at GG_TOLERANCE and DOP853 at the
-# loosest rtol that is as accurate, both against DOP853 at rtol 1e-13 (which agrees with rtol
-# 1e-14 to ~2e-11 rad there), over GG_HORIZON in either mode: the FMU alone needs ~1 min for it.
-GG_TOLERANCE = 1e-12
+# Gravity gradient on: no closed form, so the FMU's accuracy is measured over GG_HORIZON against
+# DOP853 at rtol 1e-14 (rtol 1e-13 agrees with it to ~2e-11 rad there), and over the whole orbit
+# by the scheme's own convergence (core, STEP_PHASE 4 against 2). The speed is measured over the
+# whole orbit; DOP853 runs GG_HORIZON at the loosest rtol that is as accurate as the FMU.
 GG_HORIZON = 500.0
 
 
-def target_long_horizon(fmus, dop_horizon, repeats):
+def gravity_gradient_convergence(T: float) -> float:
+    """Attitude difference after T between the gravity-gradient scheme's step and half of it."""
+    from rigidfmu.core import gravity_gradient
+    from rigidfmu.core.satellite import SatelliteDynamics, SatelliteParams
+    v0 = np.array([-1.0, 1.0, 0.0]) / math.sqrt(2) * math.sqrt(MU / np.linalg.norm(R0))
+    ends, phase = [], gravity_gradient.STEP_PHASE
+    try:
+        for step_phase in (phase, phase / 2):
+            gravity_gradient.STEP_PHASE = step_phase
+            d = SatelliteDynamics(SatelliteParams(m0=0.1, gravity_gradient=True), 0.0, R0, v0,
+                                  [1.0, 0.0, 0.0, 0.0], OMEGA0)
+            for k in range(1, int(T // 10.0) + 1):
+                d.advance(10.0 * k)
+            d.advance(T)
+            ends.append(quat_to_rot(d.q))
+    finally:
+        gravity_gradient.STEP_PHASE = phase
+    return rotation_angle(ends[0].T @ ends[1])
+
+
+def target_long_horizon(fmus, dop_horizon, repeats, quick=False):
     fmu = fmus["Satellite"]
     v0 = np.array([-1.0, 1.0, 0.0]) / math.sqrt(2) * math.sqrt(MU / np.linalg.norm(R0))
     T = kepler_period(np.linalg.norm(R0), MU)
@@ -182,43 +200,54 @@ def target_long_horizon(fmus, dop_horizon, repeats):
     out = {}
     for gg in (False, True):
         start = {"m0": 0.1, "gravity_gradient": gg}
-        horizon = T if not gg else GG_HORIZON
-        tol = GG_TOLERANCE if gg else None
         times = []
-        for _ in range(repeats if not gg else 1):
+        for _ in range(repeats):
             t0 = time.perf_counter()
-            res = simulate(fmu, horizon, 10.0, start=start, tol=tol)
+            res = simulate(fmu, T, 10.0, start=start)
             times.append(time.perf_counter() - t0)
         J = mat(res, "J_c")[0]
-        r_end, R_end = vec(res, "r")[-1], mat(res, "R")[-1]
         rhs = satellite_rhs(J, gg)
         if not gg:
-            pos_err, att_err = satellite_errors(r_end, R_end, horizon, J, v0)
+            r_end, R_end = vec(res, "r")[-1], mat(res, "R")[-1]
+            pos_err, att_err = satellite_errors(r_end, R_end, T, J, v0)
             y, dop_time, nfev = dop853(rhs, y0, dop_horizon, 1e-12, 1e-12 * np.abs(y0) + 1e-14)
             dop_pos, dop_att = satellite_errors(y[0:3], y[6:15].reshape(3, 3), dop_horizon, J, v0)
-            dop_rtol, dop_horizon_used = 1e-12, dop_horizon
-            reference = "closed form (Kepler + torque-free axisymmetric body)"
+            dop_rtol, dop_span = 1e-12, dop_horizon
+            extra = dict(reference="closed form (Kepler + torque-free axisymmetric body), one orbit")
         else:
-            y_ref, _, _ = dop853(rhs, y0, horizon, 1e-13, 1e-13 * np.abs(y0) + 1e-15)
-            pos_err = float(np.linalg.norm(r_end - y_ref[0:3]))
-            att_err = rotation_angle(R_end.T @ y_ref[6:15].reshape(3, 3))
-            for dop_rtol in (1e-10, 1e-11, 1e-12):      # the loosest as accurate as the FMU
-                y, dop_time, nfev = dop853(rhs, y0, horizon, dop_rtol, dop_rtol * np.abs(y0) + dop_rtol * 1e-2)
-                dop_pos = float(np.linalg.norm(y[0:3] - y_ref[0:3]))
-                dop_att = rotation_angle(y[6:15].reshape(3, 3).T @ y_ref[6:15].reshape(3, 3))
-                if dop_att <= att_err:
+            # the orbit is the exact Kepler flow either way; the attitude against DOP853
+            pos_err, _ = satellite_errors(vec(res, "r")[-1], np.eye(3), T, J, v0)
+            short = simulate(fmu, GG_HORIZON, 10.0, start=start)
+            y_ref, _, _ = dop853(rhs, y0, GG_HORIZON, 1e-14, 1e-14 * np.abs(y0) + 1e-16)
+            R_ref = y_ref[6:15].reshape(3, 3)
+            att_err = rotation_angle(mat(short, "R")[-1].T @ R_ref)
+            # the loosest rtol as accurate as the FMU; rtol 1e-12 if none is (the target's rule)
+            runs = {}
+            for dop_rtol in (1e-10, 1e-11, 1e-12, 1e-13):
+                y, wall, n = dop853(rhs, y0, GG_HORIZON, dop_rtol, dop_rtol * np.abs(y0) + dop_rtol * 1e-2)
+                runs[dop_rtol] = (wall, n, float(np.linalg.norm(y[0:3] - y_ref[0:3])),
+                                  rotation_angle(y[6:15].reshape(3, 3).T @ R_ref))
+                if runs[dop_rtol][3] <= att_err:
                     break
-            dop_horizon_used = horizon
-            reference = "DOP853 at rtol 1e-13"
-        fmu_rate = statistics.median(times) / horizon
-        speedup = (dop_time / dop_horizon_used) / fmu_rate
+            else:
+                dop_rtol = 1e-12
+            dop_time, nfev, dop_pos, dop_att = runs[dop_rtol]
+            dop_span = GG_HORIZON
+            orbit_att = gravity_gradient_convergence(GG_HORIZON * 10 if quick else T)
+            att_err = max(att_err, orbit_att)
+            extra = dict(reference=f"DOP853 at rtol 1e-14 over {GG_HORIZON:g} s; over "
+                                   f"{'5000 s' if quick else 'the orbit'}: the scheme's step against half of it",
+                         attitude_error_vs_dop853_rad=rotation_angle(mat(short, "R")[-1].T @ R_ref),
+                         attitude_convergence_rad=orbit_att)
+        fmu_rate = statistics.median(times) / T
+        speedup = (dop_time / dop_span) / fmu_rate
         passed = pos_err <= 1e-3 and att_err <= 1e-8 and speedup >= 100
         out["gravity_gradient_on" if gg else "gravity_gradient_off"] = dict(
-            horizon_s=horizon, fmu_tolerance=tol or "default (1e-10)", fmu_wall_s=statistics.median(times),
-            position_error_m=pos_err, attitude_error_rad=att_err, reference=reference,
-            dop853_rtol=dop_rtol, dop853_horizon_s=dop_horizon_used, dop853_wall_s=dop_time,
-            dop853_nfev=nfev, dop853_position_error_m=dop_pos, dop853_attitude_error_rad=dop_att,
-            speedup_per_simulated_second=speedup, target=100, passed=passed)
+            horizon_s=T, fmu_wall_s=statistics.median(times), position_error_m=pos_err,
+            attitude_error_rad=att_err, **extra, dop853_rtol=dop_rtol, dop853_horizon_s=dop_span,
+            dop853_wall_s=dop_time, dop853_nfev=nfev, dop853_position_error_m=dop_pos,
+            dop853_attitude_error_rad=dop_att, speedup_per_simulated_second=speedup, target=100,
+            passed=passed)
     return out
 
 
@@ -356,7 +385,7 @@ def main(argv=None) -> int:
             results["coupling"] = target_coupling(fmus, steps, 1 if q else 3)
         if "long_horizon" in wanted:
             print("2. long horizon ...", flush=True)
-            results["long_horizon"] = target_long_horizon(fmus, 500.0 if q else 5000.0, 1 if q else 3)
+            results["long_horizon"] = target_long_horizon(fmus, 500.0 if q else 5000.0, 1 if q else 3, q)
         if "spinner" in wanted:
             print("3. spinner vs DOP853 ...", flush=True)
             results["spinner"] = target_spinner(fmus, 6.0 if q else 60.0, 1 if q else 3)

@@ -82,14 +82,9 @@ class DenseOutput:
 
     def __call__(self, t: float):
         """The interpolated values at t (a list), or None where the fit does not converge."""
-        k = math.floor((t - self.t0) / self.H)
-        leaf = self._leaf
-        if not (leaf is not None and leaf[0] == k and (leaf[1] == leaf[3] or t > leaf[1])
-                and (leaf[2] == leaf[4] or t <= leaf[2])):
-            leaf = self._build(k, t)
-            if leaf is None:
-                return None
-            self._leaf = leaf
+        leaf = self._leaf_at(t)
+        if leaf is None:
+            return None
         _, lo, hi, _, _, C = leaf
         # t - lo and hi - t are exact (Sterbenz): x carries no cancellation error of |t|
         x = ((t - lo) - (hi - t)) / (hi - lo)
@@ -100,21 +95,31 @@ class DenseOutput:
             basis.append(t_cur)
         return np.dot(basis, C).tolist()
 
+    def _leaf_at(self, t: float):
+        """The cell (or sub-cell) whose fit holds t, built if needed; None if none fits."""
+        k = math.floor((t - self.t0) / self.H)
+        leaf = self._leaf
+        if not (leaf is not None and leaf[0] == k and (leaf[1] == leaf[3] or t > leaf[1])
+                and (leaf[2] == leaf[4] or t <= leaf[2])):
+            leaf = self._build(k, t)
+            if leaf is not None:
+                self._leaf = leaf
+        return leaf
+
     def many(self, ts) -> np.ndarray:
         """The values at the increasing times ts as an array (len(ts), m): one evaluation on
         the cell when they all lie in it, else one at a time (None where a fit fails)."""
-        first = self(ts[0])
-        leaf = self._leaf
-        last = self(ts[-1])
-        if first is None or last is None or self._leaf is not leaf:
+        leaf = self._leaf_at(ts[0])
+        if leaf is None or self._leaf_at(ts[-1]) is not leaf:
             return np.array([self(t) for t in ts])
         _, lo, hi, _, _, C = leaf
         ts = np.asarray(ts, dtype=float)
         x = ((ts - lo) - (hi - ts)) / (hi - lo)
         T = np.empty((len(ts), N + 1))
         T[:, 0], T[:, 1] = 1.0, x
+        x2 = 2.0 * x
         for j in range(2, N + 1):
-            T[:, j] = 2.0 * x * T[:, j - 1] - T[:, j - 2]
+            T[:, j] = x2 * T[:, j - 1] - T[:, j - 2]
         return T @ C
 
     def _build(self, k: int, t: float):

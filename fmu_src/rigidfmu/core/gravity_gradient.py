@@ -57,23 +57,14 @@ def gauss_collocation(n: int):
 
 
 _C, _B, _A = gauss_collocation(STAGES)
+_I3 = np.eye(3)
+_EPS = np.zeros((3, 3, 3))                # Levi-Civita: (a x b)_i = eps_ijk a_j b_k
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _EPS[_i, _j, _k], _EPS[_i, _k, _j] = 1.0, -1.0
 
 
 def _hat(v) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _cross_rows(a, b) -> np.ndarray:
-    """Row-wise a x b of two (n, 3) arrays (np.cross costs ~10x more on arrays this small)."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.column_stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
-
-
-def _rotate(v, axis, axis_hat, cos, sin):
-    """Rodrigues' rotation of the rows of v about the unit axis by the angles (cos, sin)."""
-    along = (v @ axis)[:, None] * axis
-    return v * cos[:, None] + (v @ axis_hat.T) * sin[:, None] + along * (1.0 - cos)[:, None]
 
 
 def _quat_axis_angle(axis, angle):
@@ -164,29 +155,34 @@ class GravityGradientAxisymmetric:
             self._step(t_next - self.t)
 
     def _step(self, h: float):
+        # (16, 3) arrays throughout, with the per-node rotations F_j and hat(r_j) built once
+        # per step: numpy's per-call cost, not the arithmetic, is what a step costs
         t, L = self.t, self.L
         Om = L / self.I1
         w = float(np.linalg.norm(Om))
         axis = Om / w if w > 0.0 else np.array([0.0, 0.0, 1.0])
         phi = w * h * _C
-        cos, sin = np.cos(phi), np.sin(phi)
+        F = (np.cos(phi)[:, None, None] * _I3 + np.sin(phi)[:, None, None] * _hat(axis)
+             + (1.0 - np.cos(phi))[:, None, None] * np.outer(axis, axis))
         r = self.positions(t + h * _C)
         r2 = np.einsum("ij,ij->i", r, r)
-        kappa = self._k / (r2 * r2 * np.sqrt(r2))
-        axis_hat = _hat(axis)
+        kappa_r = (self._k / (r2 * r2 * np.sqrt(r2)))[:, None] * r
+        r_hat = np.einsum("ijk,nj->nik", _EPS, r)        # r_hat[n] @ x = r_n x x
         p = _quat_rot(self.qU) @ self._s0
         p_hat = _hat(p)
-        theta = np.zeros((STAGES, 3))
-        for _ in range(2):                               # fixed-point sweeps
-            # exp(hat theta) p to second order (theta <= STEP_THETA): theta x p = theta hat(p)
-            tp = theta @ p
-            tt = np.einsum("ij,ij->i", theta, theta)
-            q = p + theta @ p_hat + 0.5 * (theta * tp[:, None] - p * tt[:, None])
-            s = _rotate(q, axis, axis_hat, cos, sin)
-            torque = (kappa * np.einsum("ij,ij->i", s, r))[:, None] * _cross_rows(r, s)
+        s = np.einsum("nij,j->ni", F, p)                 # sweep 1: theta = 0
+        for sweep in range(2):                           # fixed-point sweeps
+            if sweep:
+                # exp(hat theta) p to second order (theta <= STEP_THETA): theta x p = theta hat(p)
+                tt = np.einsum("ij,ij->i", theta, theta)
+                q = p + theta @ p_hat + 0.5 * (theta * (theta @ p)[:, None] - p * tt[:, None])
+                s = np.einsum("nij,nj->ni", F, q)
+            # tau = 3 mu (I3 - I1) / r^5 (s . r)(r x s)
+            torque = np.einsum("ni,ni->n", s, kappa_r)[:, None] * np.einsum("nij,nj->ni", r_hat, s)
             dL = h * (_A @ torque)
-            a = _rotate(dL, axis, axis_hat, cos, -sin) / self.I1       # F^T Delta L / I1
-            a = a - 0.5 * _cross_rows(theta, a)          # dexp^-1 to first order (theta ~ 1e-7)
+            a = np.einsum("nji,nj->ni", F, dL) / self.I1   # F^T Delta L / I1
+            if sweep:
+                a = a - 0.5 * np.einsum("ijk,nj,nk->ni", _EPS, theta, a)   # dexp^-1, 1st order
             theta = h * (_A @ a)
         dL_end = h * (_B @ torque)
         theta_end = h * (_B @ a)

@@ -30,7 +30,8 @@ from .so3 import cross, quat_to_rot9, rot9_to_quat
 from .theory import AxisymmetricFreeBody
 
 SCHEME_SPLIT = 0     # exact flows where they exist (Kepler orbit, torque-free axisymmetric
-                     # attitude), DP5(4)-RKMK for the attitude otherwise
+                     # attitude), the gravity gradient on an axisymmetric body by collocation in
+                     # the interaction picture (core.gravity_gradient), DP5(4)-RKMK otherwise
 SCHEME_COUPLED = 1   # one DP5(4)-RKMK on all 18 states (the general, plain scheme)
 
 # two principal moments closer than this (relative) make the body axisymmetric for the exact

@@ -50,8 +50,10 @@ VARIABLES = (
         tuple(np.deg2rad([60.0, 80.0, 100.0])), shape="vec3"),
     Var("gravity_gradient", "parameter", "include the gravity-gradient torque", None, False,
         type="Boolean"),
-    Var("integrator", "parameter", "0: exact Kepler orbit + Lie-group DP5(4) attitude (default); "
-        "1: one Lie-group DP5(4) on all states", None, SCHEME_SPLIT, type="Integer",
+    Var("integrator", "parameter", "0 (default): exact Kepler orbit; attitude of an axisymmetric "
+        "body exact without torques, by exact precession + Gauss collocation of the gravity "
+        "gradient, Lie-group DP5(4) otherwise; 1: one Lie-group DP5(4) on all states", None,
+        SCHEME_SPLIT, type="Integer",
         min=SCHEME_SPLIT, max=SCHEME_COUPLED, allowed=(SCHEME_SPLIT, SCHEME_COUPLED)),
     Var("F_ext", "input", "external force on the center of mass, inertial frame", "N", (0.0,) * 3,
         shape="vec3"),
