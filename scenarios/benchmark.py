@@ -399,7 +399,8 @@ def main(argv=None) -> int:
             try:
                 import sweep
                 print("6. sweep speed-up ...", flush=True)
-                results["sweep"] = sweep.measure_speedup(fmus["Spinner"], n_runs=8 if q else 32)
+                r = results["sweep"] = sweep.measure_speedup(fmus["Spinner"], n_runs=8 if q else 32)
+                r.update(target=1.7, passed=r["speedup"] >= 1.7)    # issue 8: 2 workers vs 1
             except (ImportError, AttributeError) as exc:
                 results["sweep"] = dict(skipped=str(exc))
     args.out.parent.mkdir(parents=True, exist_ok=True)

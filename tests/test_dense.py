@@ -65,6 +65,17 @@ def test_a_value_does_not_depend_on_which_times_were_asked_before():
         assert fresh(t) == values[t]                       # bit for bit
 
 
+def test_many_times_at_once_equal_one_at_a_time():
+    f = rotation(3.0)
+    d = DenseOutput(f, 0.0, cell_length(3.0), [1.0, 1.0, 1e7])
+    for start in (0.1, d.H - 0.05):                        # inside one cell, across a boundary
+        ts = start + np.linspace(0.0, 0.1, 16)
+        together = d.many(ts)
+        assert together.shape == (16, 3)
+        one_by_one = np.array([d(t) for t in ts])
+        assert np.max(np.abs(together - one_by_one) / [1.0, 1.0, 1e7]) <= 1e-15
+
+
 def test_a_sharp_feature_is_refined_and_stays_accurate():
     f = lambda t: [1.0 / (1.0 + ((t - 0.5) / 0.01) ** 2)]  # noqa: E731  width 0.01 in a cell of 1
     d = DenseOutput(f, 0.0, 1.0, [1.0])

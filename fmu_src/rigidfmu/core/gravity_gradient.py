@@ -38,6 +38,8 @@ import math
 import numpy as np
 from numpy.polynomial import legendre as _legendre
 
+from .so3 import hat, quat_from_rotvec, quat_mul, quat_to_rot
+
 STAGES = 16
 STEP_PHASE = 4.0          # radians of precession per step: h |L| / I1
 STEP_THETA = 1e-5         # rad: the torque turns the body by at most ~this per step, relative to
@@ -61,39 +63,6 @@ _I3 = np.eye(3)
 _EPS = np.zeros((3, 3, 3))                # Levi-Civita: (a x b)_i = eps_ijk a_j b_k
 for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _EPS[_i, _j, _k], _EPS[_i, _k, _j] = 1.0, -1.0
-
-
-def _hat(v) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _quat_axis_angle(axis, angle):
-    h = 0.5 * angle
-    s = math.sin(h)
-    return (math.cos(h), axis[0] * s, axis[1] * s, axis[2] * s)
-
-
-def _quat_vec(v):
-    """The unit quaternion of the rotation vector v (exp of hat(v))."""
-    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if n < 1e-8:                       # series: exact to rounding for such small angles
-        return (1.0 - n * n / 8.0, 0.5 * v[0], 0.5 * v[1], 0.5 * v[2])
-    return _quat_axis_angle((v[0] / n, v[1] / n, v[2] / n), n)
-
-
-def _qmul(p, q):
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return (pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw)
-
-
-def _quat_rot(q) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
 
 
 def max_step(I1, I3, mu, r_min, L_norm) -> float:
@@ -133,7 +102,7 @@ class GravityGradientAxisymmetric:
         # the state: time, inertial angular momentum, U as a unit quaternion
         self.t = self.t0
         self.L = self.R0 @ (J @ self.omega0)
-        self.qU = (1.0, 0.0, 0.0, 0.0)
+        self.qU = np.array([1.0, 0.0, 0.0, 0.0])
 
     def max_step(self) -> float:
         return max_step(self.I1, self.I3, self.mu, self.r_min, float(np.linalg.norm(self.L)))
@@ -162,14 +131,14 @@ class GravityGradientAxisymmetric:
         w = float(np.linalg.norm(Om))
         axis = Om / w if w > 0.0 else np.array([0.0, 0.0, 1.0])
         phi = w * h * _C
-        F = (np.cos(phi)[:, None, None] * _I3 + np.sin(phi)[:, None, None] * _hat(axis)
+        F = (np.cos(phi)[:, None, None] * _I3 + np.sin(phi)[:, None, None] * hat(axis)
              + (1.0 - np.cos(phi))[:, None, None] * np.outer(axis, axis))
         r = self.positions(t + h * _C)
         r2 = np.einsum("ij,ij->i", r, r)
         kappa_r = (self._k / (r2 * r2 * np.sqrt(r2)))[:, None] * r
         r_hat = np.einsum("ijk,nj->nik", _EPS, r)        # r_hat[n] @ x = r_n x x
-        p = _quat_rot(self.qU) @ self._s0
-        p_hat = _hat(p)
+        p = quat_to_rot(self.qU) @ self._s0
+        p_hat = hat(p)
         s = np.einsum("nij,j->ni", F, p)                 # sweep 1: theta = 0
         for sweep in range(2):                           # fixed-point sweeps
             if sweep:
@@ -187,17 +156,15 @@ class GravityGradientAxisymmetric:
         dL_end = h * (_B @ torque)
         theta_end = h * (_B @ a)
         # U_{k+1} = F(h) exp(hat theta_end) U_k, as quaternions (kept at unit norm)
-        q = _qmul(_quat_axis_angle(axis, w * h), _qmul(_quat_vec(theta_end), self.qU))
-        n = math.sqrt(sum(x * x for x in q))
-        self.qU = tuple(x / n for x in q)
+        q = quat_mul(quat_from_rotvec(w * h * axis), quat_mul(quat_from_rotvec(theta_end), self.qU))
+        self.qU = q / math.sqrt(float(q @ q))
         self.L = L + dL_end
         self.t = t + h
 
     def attitude(self):
         """(R, omega) at the current time."""
-        U = _quat_rot(self.qU)
-        angle = self.c * (self.t - self.t0)
-        spin = _quat_rot(_quat_axis_angle(self.e, angle))
+        U = quat_to_rot(self.qU)
+        spin = quat_to_rot(quat_from_rotvec(self.c * (self.t - self.t0) * self.e))
         R = U @ self.R0 @ spin
         return R, R.T @ self.L / self.I1 + self.c * self.e
 
@@ -206,11 +173,11 @@ class GravityGradientAxisymmetric:
         return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "mu": self.mu,
                 "r_min": self.r_min, "t0": self.t0,
                 "R0": self.R0.tolist(), "omega0": self.omega0.tolist(), "t": self.t,
-                "L": self.L.tolist(), "qU": list(self.qU)}
+                "L": self.L.tolist(), "qU": self.qU.tolist()}
 
     @classmethod
     def from_state(cls, s: dict, positions) -> "GravityGradientAxisymmetric":
         g = cls(s["I1"], s["I3"], s["e"], s["mu"], positions, s["r_min"], s["t0"], s["R0"],
                 s["omega0"])
-        g.t, g.L, g.qU = float(s["t"]), np.array(s["L"], dtype=float), tuple(float(x) for x in s["qU"])
+        g.t, g.L, g.qU = float(s["t"]), np.array(s["L"], dtype=float), np.array(s["qU"], dtype=float)
         return g
