@@ -164,9 +164,11 @@ class SatelliteDynamics:
         alpha = 2.0 / float(np.linalg.norm(r)) - float(v @ v) / self.mu
         return 2.0 * math.pi / (math.sqrt(self.mu) * alpha ** 1.5) if alpha > 0.0 else math.inf
 
-    def _periapsis_radius(self):
-        """r_p = a (1 - e) of the current Kepler orbit (0 for a radial one)."""
-        r, v = self.r, self.v
+    def _periapsis_radius(self, r=None, v=None):
+        """r_p = a (1 - e) of the Kepler orbit through (r, v), the current state by default
+        (0 for a radial one)."""
+        if r is None:
+            r, v = self.r, self.v
         h = cross(r, v)
         e_vec = cross(v, h) / self.mu - r / float(np.linalg.norm(r))
         return float(h @ h) / self.mu / (1.0 + float(np.linalg.norm(e_vec)))
@@ -276,7 +278,8 @@ class SatelliteDynamics:
         if cells is None or cells.epoch is not self._epoch:
             t_ep, r_ep, v_ep = self._epoch
             rn = float(np.linalg.norm(r_ep))
-            rp = max(self._periapsis_radius(), 1e-3 * rn)
+            # from the epoch, not the current state: the same cells after an FMU state restore
+            rp = max(self._periapsis_radius(r_ep, v_ep), 1e-3 * rn)
             rate = float(np.linalg.norm(cross(r_ep, v_ep))) / rp ** 2 + 1e-12
             cells = self._orbit_cells = DenseOutput(lambda t: self.orbit_at(t)[0].tolist(), t_ep,
                                                     cell_length(rate), [rn] * 3, rate=rate)
