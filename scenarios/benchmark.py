@@ -297,37 +297,39 @@ def target_spinner(fmus, horizon, repeats):
     return out
 
 
+def resident_kib() -> int:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
 def target_memory(fmus, n_steps):
-    """RSS growth over n_steps doSteps after warm-up, each FMU in its own fresh process."""
+    """RSS growth of this process over n_steps doSteps + getReal after 20,000 warm-up steps."""
     out = {}
-    code = textwrap.dedent("""
-        import sys, json
-        sys.path.insert(0, %r)
-        from fmpy import extract, read_model_description
-        from runner import instantiate
-        def rss():
-            for line in open('/proc/self/status'):
-                if line.startswith('VmRSS:'):
-                    return int(line.split()[1])
-        fmu, n = sys.argv[1], int(sys.argv[2])
-        md = read_model_description(fmu)
-        vrs = [v.valueReference for v in md.modelVariables if v.causality == 'output' and v.type == 'Real']
-        inst = instantiate(extract(fmu), md)
-        inst.setupExperiment(startTime=0.0); inst.enterInitializationMode(); inst.exitInitializationMode()
+    for name in ("Satellite", "Spinner"):
+        md, vrs = real_outputs(fmus[name])
+        inst = instantiate(extract(str(fmus[name])), md)
+        inst.setupExperiment(startTime=0.0)
+        inst.enterInitializationMode()
+        inst.exitInitializationMode()
         t = 0.0
         for _ in range(20000):
-            inst.doStep(t, 1e-3); t += 1e-3; inst.getReal(vrs)
-        before = rss()
-        for _ in range(n):
-            inst.doStep(t, 1e-3); t += 1e-3; inst.getReal(vrs)
-        print(json.dumps(dict(rss_before_kib=before, rss_after_kib=rss())))
-    """) % str(ROOT / "scenarios")
-    for name in ("Satellite", "Spinner"):
-        r = subprocess.run([sys.executable, "-c", code, str(fmus[name]), str(n_steps)], check=True,
-                           capture_output=True, text=True)
-        d = json.loads(r.stdout.strip().splitlines()[-1])
-        growth = d["rss_after_kib"] - d["rss_before_kib"]
-        out[name] = dict(d, steps=n_steps, growth_kib=growth, target_kib=1024, passed=growth < 1024)
+            inst.doStep(t, 1e-3)
+            t += 1e-3
+            inst.getReal(vrs)
+        before = resident_kib()
+        for _ in range(n_steps):
+            inst.doStep(t, 1e-3)
+            t += 1e-3
+            inst.getReal(vrs)
+        after = resident_kib()
+        inst.terminate()
+        inst.freeInstance()
+        growth = after - before
+        out[name] = dict(rss_before_kib=before, rss_after_kib=after, steps=n_steps, growth_kib=growth,
+                         target_kib=1024, passed=growth < 1024)
     return out
 
 
