@@ -336,10 +336,10 @@ def target_memory(fmus, n_steps):
 def target_growth(fmus, base_horizon):
     """Wall time against simulated horizon (1x, 10x, 100x): the fitted exponent should be ~1."""
     out = {}
-    # horizons of 10 to 1000 steps and more: with fewer, what a step costs is lost in the noise of
-    # the fixed cost (the satellite's exact flows make a 1 s step cost ~0.1 ms)
-    for name, start, dt, base in (("Satellite", {"m0": 0.1}, 1.0, 10 * base_horizon),
-                                  ("Spinner", {"omega0": 4 * math.pi}, 0.1, base_horizon)):
+    # horizons of 100 to 10,000 steps and more: with fewer, what the steps cost is lost in the
+    # noise of the fixed cost (~20-30 ms; the satellite's exact flows make a 1 s step ~0.2 ms)
+    for name, start, dt, base in (("Satellite", {"m0": 0.1}, 1.0, 100 * base_horizon),
+                                  ("Spinner", {"omega0": 4 * math.pi}, 0.1, 10 * base_horizon)):
         horizons = [base, 10 * base, 100 * base]
 
         def wall(h):
@@ -350,7 +350,7 @@ def target_growth(fmus, base_horizon):
         # the fixed cost of a run (extract, instantiate, initialise: ~30 ms) is not growth:
         # measure it with a one-step run and fit the exponent to what the horizon adds
         fixed = min(wall(dt) for _ in range(3))
-        walls = [wall(h) for h in horizons]
+        walls = [statistics.median(wall(h) for _ in range(3)) for h in horizons]
         added = [max(w - fixed, 1e-9) for w in walls]
         exponent = float(np.polyfit(np.log(horizons), np.log(added), 1)[0])
         out[name] = dict(horizons_s=horizons, wall_s=walls, fixed_cost_s=fixed, exponent=exponent,
