@@ -15,6 +15,8 @@ import tempfile
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 
 from fmu_run import mat, simulate, vec
 from rigidfmu.core import dense
@@ -228,3 +230,53 @@ def test_the_output_table_follows_the_core_order(model):
     assert [(n, sizes[shape]) for n, shape in table if n not in added] == list(inst.dyn.SMOOTH_OUTPUTS)
     out = inst.output_values()
     assert len(out) == sum(sizes[shape] for _, shape in table)
+
+
+# --- a master doing anything: the dense path against one that never interpolates ---------------
+
+ACTIONS = st.one_of(
+    st.tuples(st.just("step"), st.sampled_from([1e-3, 2e-3, 0.05, 0.5]), st.integers(1, 60)),
+    st.tuples(st.just("torque"), st.sampled_from([0.0, 1.0]), st.just(1)),
+    st.tuples(st.just("save"), st.just(0.0), st.just(1)),
+    st.tuples(st.just("restore"), st.just(0.0), st.just(1)))
+TORQUE = {"Satellite": ("tau_ext[2]", 1e-4), "Spinner": ("tau_ext[3]", 0.2)}
+# fine steps into a torque, off again, a state saved before a long step and restored
+SCRIPTED = [("step", 1e-3, 60), ("torque", 1.0, 1), ("step", 1e-3, 60), ("torque", 0.0, 1),
+            ("step", 1e-3, 60), ("save", 0.0, 1), ("step", 0.5, 3), ("restore", 0.0, 1),
+            ("step", 2e-3, 60)]
+
+
+@settings(derandomize=True, deadline=None, database=None, max_examples=40,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(model=st.sampled_from(["Satellite", "Spinner"]), actions=st.lists(ACTIONS, max_size=12))
+@example(model="Spinner", actions=SCRIPTED)
+@example(model="Satellite", actions=SCRIPTED)
+def test_any_sequence_of_steps_inputs_and_restores_agrees_with_direct_evaluation(model, actions):
+    """Steps of any length (runs of fine ones), an input switched on and off, FMU states saved
+    and restored: the FMU that interpolates stays within rounding of one that evaluates the
+    flows at every step (DENSE_MIN_STEPS_PER_CELL = inf), and never lags behind."""
+    start = {"m0": 0.1} if model == "Satellite" else {"omega0": 2 * math.pi}
+    dense_fmu, direct = python_instance(model, start), python_instance(model, start)
+    direct.DENSE_MIN_STEPS_PER_CELL = math.inf
+    name, on = TORQUE[model]
+    torque_vr = next(vr for vr, v in dense_fmu.vars.items() if v.name == name)
+    outputs = list(dense_fmu._out_pos)
+    saved = None
+    for kind, value, count in actions:
+        if kind == "torque":
+            for inst in (dense_fmu, direct):
+                inst.set_real([torque_vr], [value * on])
+        elif kind == "save":
+            saved = (dense_fmu._get_fmu_state(), direct._get_fmu_state())
+        elif kind == "restore" and saved is not None:
+            dense_fmu._set_fmu_state(saved[0])
+            direct._set_fmu_state(saved[1])
+        for _ in range(count if kind == "step" else 0):
+            for inst in (dense_fmu, direct):
+                inst.do_step(inst.time, value)
+            a, b = np.array(dense_fmu.get_real(outputs)), np.array(direct.get_real(outputs))
+            assert dense_fmu.time == direct.time
+            off = np.abs(a - b) > 1e-11 * np.maximum(np.abs(b), 1.0) + 1e-13
+            assert not off.any(), [dense_fmu.vars[outputs[i]].name for i in np.flatnonzero(off)]
+    if actions == SCRIPTED:                        # this one does interpolate
+        assert dense_fmu._dense is not None and dense_fmu._dense[1].samples > 0
