@@ -146,9 +146,14 @@ def test_fmi3_fmu_validates_and_mirrors_the_fmi2_interface(fmi3_dir, fmu2, name)
         assert z.read(f"binaries/x86_64-linux/{name}.so") == stock.read_bytes()
 
 
-@pytest.mark.parametrize("name", ["Satellite", "Spinner"])
-def test_fmi3_outputs_equal_fmi2_outputs_bit_for_bit(fmi3_dir, fmu2, name):
+@pytest.mark.parametrize("name, fine", [("Satellite", False), ("Spinner", False), ("Satellite", True),
+                                        ("Spinner", True)],
+                         ids=["Satellite", "Spinner", "Satellite at 1 ms (dense output)",
+                              "Spinner at 1 ms (dense output)"])
+def test_fmi3_outputs_equal_fmi2_outputs_bit_for_bit(fmi3_dir, fmu2, name, fine):
     start, stop, dt = RUNS[name]
+    if fine:
+        stop, dt = 1.0, 1e-3
     r2 = simulate(fmu2[name], stop, dt, start=start)
     r3 = simulate3(fmi3_dir / f"{name}.fmu", stop, dt, start=start)
     assert len(r3) == len(r2) == round(stop / dt) + 1

@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from ..core import inertia
+from ..core.dense import DenseOutput, cell_length
 from ..core.integrators import StepBudgetExceeded
 
 
@@ -178,6 +179,45 @@ class TableLifecycle:
         except (ValueError, ArithmeticError) as exc:
             raise FmuError(f"{sources} give an inertia {name} the model cannot use: {exc}; keep "
                            f"the masses and lengths within floating-point range") from None
+
+    # --- dense output of exact flows (both FMI versions) -------------------------------------
+    # a dense-output cell costs N + 1 flow evaluations: worth it from this many steps per cell
+    DENSE_MIN_STEPS_PER_CELL = 32
+    _behind = False              # dyn lags self.time: the last steps were dense output
+    _dense = None                # (flow key, DenseOutput, finish) of the exact flow in use
+
+    def _dense_values(self, t_end, step_size):
+        """The outputs at t_end from the Chebyshev interpolant of the exact flow in use
+        (core.dense), or None: no exact flow applies, or the step is long enough that one
+        evaluation of the flow is cheaper."""
+        key_of = getattr(self.dyn, "exact_flow_key", None)
+        key = None if key_of is None else key_of()
+        if key is None:
+            return None
+        cached = self._dense
+        if cached is None or cached[0] is not key:
+            try:
+                t0, rate, sample, scale, finish = self.dyn.exact_sampler()
+                dense = DenseOutput(sample, t0, cell_length(rate), scale, rate=rate)
+            except (ValueError, ArithmeticError):
+                dense = finish = None    # extreme values: the direct path reports what fails
+            cached = self._dense = (key, dense, finish)
+        _, dense, finish = cached
+        if dense is None or step_size * self.DENSE_MIN_STEPS_PER_CELL > dense.H:
+            return None
+        try:
+            values = dense(t_end)
+        except (ValueError, ArithmeticError):
+            values = None
+        if values is None:
+            return None
+        return self.publish(values if finish is None else finish(values))
+
+    def _catch_up(self):
+        """Bring the physics core to self.time after dense-output steps (one exact evaluation)."""
+        if self._behind:
+            self._behind = False
+            self.dyn.advance(self.time)
 
     def _require_initialized(self):
         if not self.initialized:

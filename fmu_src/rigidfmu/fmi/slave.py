@@ -34,7 +34,6 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.variables import Boolean, Integer, Real
 
 from ..core.integrators import StepBudgetExceeded
-from ..core.dense import DenseOutput, cell_length
 from .lifecycle import FmuError, TableLifecycle
 from .table import UNITS, Var, expand
 
@@ -93,8 +92,6 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         # Models with output_values() keep their Real outputs in one list, self._out, in
         # value-reference order: fmi2GetReal of them is a list lookup, not one call per value
         self._flat = type(self).output_values is not TableLifecycle.output_values
-        self._behind = False         # dyn lags self.time: the last steps were dense output
-        self._dense = None           # (flow key, DenseOutput, finish) of the exact flow in use
         self._rows = {}
         n_out = 0
         for var in self.VARIABLES:
@@ -179,9 +176,6 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         if self._flat:
             self._out = self._attributes_to_outputs()
 
-    # a dense-output cell costs N + 1 flow evaluations: worth it from this many steps per cell
-    DENSE_MIN_STEPS_PER_CELL = 32
-
     def do_step(self, current_time, step_size):
         self._require_initialized()
         if self.discarded:
@@ -225,40 +219,6 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             self._advance(t_end)
         except StepBudgetExceeded as exc:
             raise self._too_long(step_size, exc) from None
-
-    # --- dense output of exact flows -------------------------------------------------------
-    def _dense_values(self, t_end, step_size):
-        """The outputs at t_end from the Chebyshev interpolant of the exact flow in use
-        (core.dense), or None: no exact flow applies, or the step is long enough that one
-        evaluation of the flow is cheaper."""
-        key_of = getattr(self.dyn, "exact_flow_key", None)
-        key = None if key_of is None else key_of()
-        if key is None:
-            return None
-        cached = self._dense
-        if cached is None or cached[0] is not key:
-            try:
-                t0, rate, sample, scale, finish = self.dyn.exact_sampler()
-                dense = DenseOutput(sample, t0, cell_length(rate), scale, rate=rate)
-            except (ValueError, ArithmeticError):
-                dense = finish = None    # extreme values: the direct path reports what fails
-            cached = self._dense = (key, dense, finish)
-        _, dense, finish = cached
-        if dense is None or step_size * self.DENSE_MIN_STEPS_PER_CELL > dense.H:
-            return None
-        try:
-            values = dense(t_end)
-        except (ValueError, ArithmeticError):
-            values = None
-        if values is None:
-            return None
-        return self.publish(values if finish is None else finish(values))
-
-    def _catch_up(self):
-        """Bring the physics core to self.time after dense-output steps (one exact evaluation)."""
-        if self._behind:
-            self._behind = False
-            self.dyn.advance(self.time)
 
     def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
         n = self.MAX_INTERNAL_STEPS

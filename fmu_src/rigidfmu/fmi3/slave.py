@@ -215,6 +215,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
         if self.stepped or current_time == self.time or not math.isfinite(current_time):
             return
         self.time = float(current_time)
+        self._behind, self._dense = False, None
         try:
             self.start(self.time, self.tolerance)
         except ValueError as exc:
@@ -227,11 +228,20 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
             self._adopt_start_time(current_time)
             self._check_step_args(current_time, step_size)
             self._check(("input",))
-            self.apply_inputs()
+            if self.inputs_differ():
+                self._catch_up()                 # the old inputs held until now
+                self.apply_inputs()
             t_end = self.time + step_size
-            self._advance(t_end)
-            self.time = t_end
-            self.update_outputs()
+            out = self._dense_values(t_end, step_size)
+            if out is None:
+                self._catch_up()
+                self._advance(t_end)
+                self.time = t_end
+                self.update_outputs()
+            else:
+                self._behind = True
+                self.time = t_end
+                self._outputs_to_attributes(out)
             self._check_finite(("output",), f"at t = {t_end!r} s")
         except FmuError as exc:
             status = Fmi3Status(exc.fmi_status)
