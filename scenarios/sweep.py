@@ -607,10 +607,12 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
         batch_of = {f.key: b for f, b in zip(futs, batches)}
         for f in as_completed(futs):
             b = batch_of[f.key]
-            if f.status == "finished":
+            # result(), not the status: a result that finished on a worker which then died is
+            # "lost" and Dask recomputes it; result() waits for that and raises a real failure
+            try:
                 r = f.result()
-            else:
-                r = _failed_batch_rows(sweep, b, f.exception())
+            except Exception as exc:
+                r = _failed_batch_rows(sweep, b, exc)
             prog.add(r)
             rows.extend(r)
             f.release()
