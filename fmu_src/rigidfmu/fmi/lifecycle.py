@@ -31,6 +31,7 @@ import numpy as np
 from ..core import inertia
 from ..core.dense import DenseOutput, cell_length
 from ..core.integrators import StepBudgetExceeded
+from .table import DIMS
 
 
 class FmuError(ValueError):
@@ -101,8 +102,8 @@ class TableLifecycle:
             layout = []
             for _, var, _ in self._rows_of(("output",)):
                 if var.type == "Real" and (not layout or layout[-1][0] != var.name):
-                    dims = {"scalar": None, "vec3": (3,), "vec4": (4,), "mat3": (3, 3)}[var.shape]
-                    layout.append((var.name, 1 if dims is None else math.prod(dims), dims))
+                    dims = DIMS[var.shape] or None
+                    layout.append((var.name, math.prod(DIMS[var.shape]), dims))
             self._real_output_layout_cache = layout
         return layout
 

@@ -35,11 +35,10 @@ from pythonfmu.variables import Boolean, Integer, Real
 
 from ..core.integrators import StepBudgetExceeded
 from .lifecycle import FmuError, TableLifecycle
-from .table import UNITS, Var, expand
+from .table import DIMS, UNITS, Var, expand
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
-_DIMS = {"scalar": (), "vec3": (3,), "vec4": (4,), "mat3": (3, 3), "sym3": (3, 3)}
 
 # The bundled package is called rigidfmu_<hash of its sources> inside an FMU: FMU states and the
 # GUID name the build they belong to.
@@ -361,7 +360,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                     values[var.name] = _PY_TYPES[var.type](v)
                 else:
                     dtype = int if var.type == "Integer" else float
-                    values[var.name] = np.array(v, dtype=dtype).reshape(_DIMS[var.shape])
+                    values[var.name] = np.array(v, dtype=dtype).reshape(DIMS[var.shape])
             dyn = state["dyn"]
             if dyn is not None:
                 if self.DYNAMICS is None:

@@ -31,6 +31,9 @@ UNITS = {
 }
 
 # index sets of the shapes, 0-based; names are written 1-based
+# array dimensions of each shape (scalar: none)
+DIMS = {"scalar": (), "vec3": (3,), "vec4": (4,), "mat3": (3, 3), "sym3": (3, 3)}
+
 SHAPES = {
     "scalar": [()],
     "vec3": [(i,) for i in range(3)],

@@ -33,11 +33,10 @@ from pythonfmu3 import (Boolean, DefaultExperiment, Dimension, Fmi3Causality, Fm
                         Unit)
 
 from ..fmi.lifecycle import FmuError, TableLifecycle
-from ..fmi.table import UNITS, Var, scalar_name
+from ..fmi.table import DIMS, UNITS, Var, scalar_name
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
-DIMS = {"scalar": (), "vec3": (3,), "vec4": (4,), "mat3": (3, 3), "sym3": (3, 3)}
 SYMMETRY_RTOL = 1e-12
 
 
