@@ -263,7 +263,7 @@ def write_outputs(res, out_dir: Path, stem: str = "cosim_detumble") -> tuple[Pat
 # again. With the connections ordered omega -> controller, then tau -> satellite, and the
 # Detumbler re-evaluating tau when read after a new omega (direct feedthrough), that is the
 # Gauss-Seidel step of run_cosim. But our FMUs compute their outputs only at
-# fmi2ExitInitializationMode (rigidfmu.fmi.slave.TableSlave), so the copy in Initialization Mode
+# fmi2ExitInitializationMode (rigidfmu.fmi.lifecycle.TableLifecycle), so the copy in Initialization Mode
 # reads the Satellite's omega as 0 and the first macro step is torque-free: the container
 # reproduces run_cosim(..., exchange_in_init_mode=True) to round-off, not the default run.
 # Mapping a container parameter onto the Detumbler's omega input as well does not help: the

@@ -181,9 +181,9 @@ def test_a_torque_switched_on_during_dense_output_acts_from_that_time(spinner_fm
 
 def python_instance(model, start):
     if model == "Satellite":
-        from rigidfmu.models.satellite import Satellite as cls
+        from rigidfmu.fmi2.models import Satellite as cls
     else:
-        from rigidfmu.models.spinner import Spinner as cls
+        from rigidfmu.fmi2.models import Spinner as cls
     inst = cls(instance_name="dense", resources=tempfile.mkdtemp(), visible=False, logger=None)
     for name, value in start.items():
         setattr(inst, name, value)

@@ -629,7 +629,7 @@ def _slave_class(fmu):
     with zipfile.ZipFile(fmu.path) as z:
         module = z.read("resources/slavemodule.txt").decode().strip()
     package = "rigidfmu_" + module.rsplit("_", 1)[1]
-    return sys.modules[f"{package}.fmi.slave"].TableSlave
+    return sys.modules[f"{package}.fmi2.slave"].TableSlave
 
 
 def test_a_step_that_runs_out_of_its_budget_half_way_is_discarded(spin):

@@ -93,3 +93,13 @@ def check_inertia(J, name: str = "J", rel_tol: float = 1e-12) -> np.ndarray:
             f"{name} violates the triangle inequality of principal moments: "
             f"{I[0]:.6g} + {I[1]:.6g} < {I[2]:.6g} kg.m2")
     return J
+
+
+def check_usable(J, name: str = "J") -> np.ndarray:
+    """``J`` if it is physical (:func:`check_inertia`) and floating point can carry its inverse,
+    else raise :class:`InertiaError` (or numpy's LinAlgError for a singular tensor): a tensor
+    computed from extreme masses or lengths can overflow to inf or underflow to a singular one."""
+    J = check_inertia(J, name)
+    if not np.all(np.isfinite(np.linalg.inv(J))):
+        raise InertiaError(f"{name}'s inverse overflows")
+    return J

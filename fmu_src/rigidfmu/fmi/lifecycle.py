@@ -1,6 +1,6 @@
 """The FMI-version-free half of the adapter: the table's checks and the model hooks' call order.
 
-Both FMU adapters, :class:`rigidfmu.fmi.slave.TableSlave` (FMI 2.0, pythonfmu)
+Both FMU adapters, :class:`rigidfmu.fmi2.slave.TableSlave` (FMI 2.0, pythonfmu)
 and :class:`rigidfmu.fmi3.slave.TableSlave3` (FMI 3.0, pythonfmu3), inherit
 :class:`TableLifecycle`, so the two FMI versions check the same things with the
 same messages and call the model hooks at the same places:
@@ -28,17 +28,10 @@ import math
 
 import numpy as np
 
-from ..core import inertia
 from ..core.dense import DenseOutput, cell_length
 from ..core.integrators import StepBudgetExceeded
-from .table import DIMS
-
-
-class FmuError(ValueError):
-    """A refusal the user can act on: reported as fmi2Error/fmi3Error with this text in the log.
-
-    Also importable as ``rigidfmu.fmi.slave.FmuError``."""
-    fmi_status = 3               # fmi2Error == fmi3Error == 3
+from .errors import FmuError
+from .table import DEFAULT_TOLERANCE, DIMS
 
 
 class TableLifecycle:
@@ -48,7 +41,7 @@ class TableLifecycle:
     ``time``, ``tolerance`` and ``initialized``, and the prefix of the FMI function
     names in its messages (``FMI``).
     """
-    DEFAULT_TOLERANCE = 1e-10
+    DEFAULT_TOLERANCE = DEFAULT_TOLERANCE
     MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
     FMI = "fmi2"
 
@@ -169,17 +162,6 @@ class TableLifecycle:
             if far or not lo < abs(value) < hi:
                 named.append(f"{scalar} = {value!r}")
         return f" (values of extreme magnitude: {', '.join(named)})" if named else ""
-
-    def check_usable_inertia(self, J, name: str, sources: str):
-        """Refuse an inertia tensor computed from parameters that floating point cannot carry
-        (overflow to inf, underflow to a singular tensor), naming the parameters."""
-        try:
-            inertia.check_inertia(J, name)
-            if not np.all(np.isfinite(np.linalg.inv(J))):
-                raise inertia.InertiaError(f"{name}'s inverse overflows")
-        except (ValueError, ArithmeticError) as exc:
-            raise FmuError(f"{sources} give an inertia {name} the model cannot use: {exc}; keep "
-                           f"the masses and lengths within floating-point range") from None
 
     # --- dense output of exact flows (both FMI versions) -------------------------------------
     # a dense-output cell costs N + 1 flow evaluations: worth it from this many steps per cell

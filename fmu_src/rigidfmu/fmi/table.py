@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# the tolerance of the models' default experiments, and of an FMU whose master sets none
+DEFAULT_TOLERANCE = 1e-10
+
 # SI base-unit exponents of every unit the models use (FMI 2.0 spec, sec. 2.2.2)
 UNITS = {
     "m": {"m": 1},

@@ -1,7 +1,6 @@
 """The FMI 3.0 co-simulation FMUs: the same model mixins as the FMI 2.0 ones, on TableSlave3.
 
-The mixins' modules (``rigidfmu.models.*``) also define the FMI 2.0 classes and so
-import pythonfmu; ``fmu_build.build_fmi3`` bundles pythonfmu's Python sources too.
+The mixins (``rigidfmu.models``) import no FMI package, so these FMUs need pythonfmu3 only.
 """
 from __future__ import annotations
 

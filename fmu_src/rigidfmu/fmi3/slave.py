@@ -1,6 +1,6 @@
 """The FMI 3.0 adapter: the variable table registered as pythonfmu3 array variables.
 
-:class:`TableSlave3` is the FMI 3.0 counterpart of :class:`rigidfmu.fmi.slave.TableSlave`,
+:class:`TableSlave3` is the FMI 3.0 counterpart of :class:`rigidfmu.fmi2.slave.TableSlave`,
 generated from the same :class:`~rigidfmu.fmi.table.Var` rows and calling the same
 model hooks through the same :class:`~rigidfmu.fmi.lifecycle.TableLifecycle` checks.
 What differs from FMI 2.0:
@@ -32,7 +32,8 @@ from pythonfmu3 import (Boolean, DefaultExperiment, Dimension, Fmi3Causality, Fm
                         Fmi3Slave, Fmi3Status, Fmi3StepResult, Fmi3Variability, Float64, Int32,
                         Unit)
 
-from ..fmi.lifecycle import FmuError, TableLifecycle
+from ..fmi.errors import FmuError
+from ..fmi.lifecycle import TableLifecycle
 from ..fmi.table import DIMS, UNITS, Var, scalar_name
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}

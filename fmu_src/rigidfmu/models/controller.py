@@ -1,7 +1,8 @@
 """Detumbler FMU: a stateless rate-damping attitude controller.
 
-Thin adapter: the interface table below plus the four hooks of TableSlave;
-the law is in ``rigidfmu.core.control``. The output ``tau`` depends directly
+The interface table below plus the hooks the FMI adapters call (``rigidfmu.fmi.lifecycle``);
+no FMI import (the FMI 2.0 class is in ``rigidfmu.fmi2.models``). The law is in
+``rigidfmu.core.control``. The output ``tau`` depends directly
 on the input ``omega`` (direct feedthrough; the model structure lists omega[1..3]
 as the ``dependencies`` of every output). It is re-evaluated at ``fmi2DoStep`` (from the inputs held during the
 step: zero-order hold), at ``fmi2ExitInitializationMode``, and whenever the
@@ -13,8 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.control import is_saturated, rate_damping_torque
-from ..fmi.slave import TableSlave
-from ..fmi.table import Var
+from ..fmi.table import DEFAULT_TOLERANCE, Var
 
 K_START = 5e-3
 TAU_MAX_START = 1e-3
@@ -42,7 +42,7 @@ class DetumblerModel:
                    "scaled to norm <= tau_max; stateless, the output tau depends directly on the "
                    "input omega (direct feedthrough)")
     EXPERIMENT = dict(start_time=0.0, stop_time=200.0, step_size=0.1,
-                      tolerance=TableSlave.DEFAULT_TOLERANCE)
+                      tolerance=DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
     # direct feedthrough: each tau[i] (and saturated) depends on all of omega[1..3]
     FEEDTHROUGH = {"tau": ("omega",), "saturated": ("omega",)}
@@ -59,19 +59,4 @@ class DetumblerModel:
         omega = np.asarray(self.omega, dtype=float)
         self.tau = rate_damping_torque(omega, self.K, self.tau_max, self.omega_ref)
         self.saturated = is_saturated(omega, self.K, self.tau_max, self.omega_ref)
-
-
-class Detumbler(DetumblerModel, TableSlave):
-    """FMI 2.0 co-simulation FMU of the detumbling controller."""
-
-    # direct feedthrough: outputs read after fmi2SetReal reflect the new inputs, in every mode
-    # (Initialization Mode included: a master may exchange values there); the law is cheap
-    # and has no state, and bad parameters are refused at fmi2ExitInitializationMode
-    def get_real(self, vrs):
-        self.update_outputs()
-        return super().get_real(vrs)
-
-    def get_boolean(self, vrs):
-        self.update_outputs()
-        return super().get_boolean(vrs)
 

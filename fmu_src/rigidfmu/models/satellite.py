@@ -1,7 +1,8 @@
 """Satellite FMU: the Newton-Euler cube satellite with an optional corner mass.
 
-Thin adapter: the interface table below plus the four hooks of TableSlave;
-the equations are in ``rigidfmu.core.satellite``.
+The interface table below plus the hooks the FMI adapters call (``rigidfmu.fmi.lifecycle``);
+no FMI import: the FMI 2.0 and 3.0 classes are in ``rigidfmu.fmi2.models`` and
+``rigidfmu.fmi3.models``. The equations are in ``rigidfmu.core.satellite``.
 """
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ from ..core import inertia
 from ..core.satellite import (SCHEME_COUPLED, SCHEME_SPLIT, SatelliteDynamics, SatelliteParams,
                               circular_orbit_velocity, mass_properties)
 from ..core.so3 import quat_normalize, rot9_orthogonality_error, rot9_to_quat
-from ..fmi.slave import FmuError, TableSlave
-from ..fmi.table import Var
+from ..fmi.errors import FmuError
+from ..fmi.table import DEFAULT_TOLERANCE, Var
+from .refusals import check_j_body, check_usable_inertia
 
 _P = SatelliteParams()
 _AZ = _DEC = math.pi / 4                     # the seed's azimuth and declination
@@ -88,7 +90,7 @@ class SatelliteModel:
 
     description = ("Cube satellite orbiting the Earth: Newton-Euler equations about the center of "
                    "mass, optional point mass on a corner (parallel-axis theorem)")
-    EXPERIMENT = dict(start_time=0.0, stop_time=30.0, step_size=0.1, tolerance=TableSlave.DEFAULT_TOLERANCE)
+    EXPERIMENT = dict(start_time=0.0, stop_time=30.0, step_size=0.1, tolerance=DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
     DYNAMICS = SatelliteDynamics          # self.dyn: restored from FMU states by its from_state
 
@@ -101,11 +103,7 @@ class SatelliteModel:
 
     def validate(self):
         if not self.inertia_from_geometry:
-            try:
-                inertia.check_inertia(self.J_body, "J_body")
-            except inertia.InertiaError as exc:
-                raise FmuError(f"{exc}; valid: a symmetric positive definite tensor whose principal "
-                               f"moments satisfy I1 + I2 >= I3") from None
+            check_j_body(self.J_body)
         mu = self.G * self.M_earth
         if not (math.isfinite(mu) and mu >= sys.float_info.min):
             raise FmuError(f"G * M_earth = {mu!r} m3/s2 (G = {self.G!r}, M_earth = {self.M_earth!r}) "
@@ -114,7 +112,7 @@ class SatelliteModel:
         J_from = f"m = {self.m!r} kg, l = {self.l!r} m, m0 = {self.m0!r} kg"
         if not self.inertia_from_geometry:
             J_from += " and J_body"
-        self.check_usable_inertia(mass_properties(self._params()).J, "J_c", J_from)
+        check_usable_inertia(mass_properties(self._params()).J, "J_c", J_from)
         r0n = float(np.linalg.norm(self.r0))
         if not r0n > self.R_earth:
             raise FmuError(f"r0 = {self.r0.tolist()} is invalid: |r0| = {r0n:.6g} m must be > "
@@ -158,7 +156,3 @@ class SatelliteModel:
         if q is None:
             q = rot9_to_quat(R)
         return smooth[0:15] + q + smooth[15:] + [rot9_orthogonality_error(R), self.dyn.t_impact]
-
-
-class Satellite(SatelliteModel, TableSlave):
-    """FMI 2.0 co-simulation FMU of the satellite model."""

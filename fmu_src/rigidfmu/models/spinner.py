@@ -1,6 +1,8 @@
 """Spinner FMU: heavy symmetric top (disk on a massless rod, spherical joint at a fixed pivot).
 
-Thin adapter over ``rigidfmu.core.spinner``.
+The interface table below plus the hooks the FMI adapters call (``rigidfmu.fmi.lifecycle``);
+no FMI import: the FMI 2.0 and 3.0 classes are in ``rigidfmu.fmi2.models`` and
+``rigidfmu.fmi3.models``. The equations are in ``rigidfmu.core.spinner``.
 """
 from __future__ import annotations
 
@@ -12,8 +14,8 @@ from ..core import inertia
 from ..core.so3 import rot9_orthogonality_error, rot9_to_quat
 from ..core.spinner import (SCHEME_EXACT, SCHEME_RK, SpinnerDynamics, SpinnerParams,
                             sleeping_top_threshold)
-from ..fmi.slave import FmuError, TableSlave
-from ..fmi.table import Var
+from ..fmi.table import DEFAULT_TOLERANCE, Var
+from .refusals import check_j_body, check_usable_inertia
 
 _P = SpinnerParams()
 _J_DISK = inertia.thin_disk(_P.m, _P.radius)
@@ -69,7 +71,7 @@ class SpinnerModel:
 
     description = ("Heavy symmetric top: a disk on a massless rod from a spherical joint at a "
                    "fixed pivot, under gravity")
-    EXPERIMENT = dict(start_time=0.0, stop_time=20.0, step_size=0.01, tolerance=TableSlave.DEFAULT_TOLERANCE)
+    EXPERIMENT = dict(start_time=0.0, stop_time=20.0, step_size=0.01, tolerance=DEFAULT_TOLERANCE)
     VARIABLES = VARIABLES
     DYNAMICS = SpinnerDynamics          # self.dyn: restored from FMU states by its from_state
 
@@ -79,15 +81,11 @@ class SpinnerModel:
 
     def validate(self):
         if not self.inertia_from_geometry:
-            try:
-                inertia.check_inertia(self.J_body, "J_body")
-            except inertia.InertiaError as exc:
-                raise FmuError(f"{exc}; valid: a symmetric positive definite tensor whose principal "
-                               f"moments satisfy I1 + I2 >= I3") from None
+            check_j_body(self.J_body)
         J_from = f"m = {self.m!r} kg, radius = {self.radius!r} m, L = {self.L!r} m"
         if not self.inertia_from_geometry:
             J_from += " and J_body"
-        self.check_usable_inertia(self._params().J_o, "J_o", J_from)
+        check_usable_inertia(self._params().J_o, "J_o", J_from)
 
     def start(self, t0, tol):
         p = self._params()
@@ -117,7 +115,3 @@ class SpinnerModel:
         if q is None:
             q = rot9_to_quat(R)
         return R + q + smooth[9:] + [rot9_orthogonality_error(R)]
-
-
-class Spinner(SpinnerModel, TableSlave):
-    """FMI 2.0 co-simulation FMU of the spinner model."""

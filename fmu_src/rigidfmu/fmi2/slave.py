@@ -1,7 +1,7 @@
-"""The FMI adapter shared by every model: table-driven registration, input checks, XML.
+"""The FMI 2.0 adapter (pythonfmu): table-driven registration, value access, FMU state, XML.
 
-A model subclasses :class:`TableSlave`, lists its interface in ``VARIABLES``
-and implements its hooks: ``validate`` (model-specific checks beyond the
+An FMI 2.0 model class combines a model mixin (``rigidfmu.models``: its interface in
+``VARIABLES`` and its hooks) with :class:`TableSlave` (see ``rigidfmu.fmi2.models``). The hooks: ``validate`` (model-specific checks beyond the
 table's ranges), ``start`` (build the physics core object once parameters are
 final), ``apply_inputs``/``inputs_differ`` (hand inputs to the core),
 ``advance`` (integrate to a time) and ``output_values``/``publish`` (the Real
@@ -34,8 +34,9 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variabil
 from pythonfmu.variables import Boolean, Integer, Real
 
 from ..core.integrators import StepBudgetExceeded
-from .lifecycle import FmuError, TableLifecycle
-from .table import DIMS, UNITS, Var, expand
+from ..fmi.errors import FmuDiscard, FmuError
+from ..fmi.lifecycle import TableLifecycle
+from ..fmi.table import DIMS, UNITS, Var, expand
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
@@ -49,11 +50,6 @@ STATE_FORMAT = 1
 def _plain(value):
     """A Python number for a numpy scalar, so messages read 0.125, not np.float64(0.125)."""
     return value.item() if hasattr(value, "item") else value
-
-
-class FmuDiscard(FmuError):
-    """A communication step the FMU did not carry out: fmi2Discard (retry with a shorter step)."""
-    fmi_status = int(Fmi2Status.discard)
 
 
 class TableSlave(TableLifecycle, Fmi2Slave):
