@@ -7,17 +7,18 @@ same messages and call the model hooks at the same places:
 
 - ExitInitializationMode (:meth:`TableLifecycle._initialize`): the range of every
   parameter and input, ``validate``, ``start``, ``update_outputs``, finite results;
-- DoStep: :meth:`~TableLifecycle._require_initialized`,
-  :meth:`~TableLifecycle._check_step_args`, the inputs' ranges and ``apply_inputs``
-  (FMI 2.0: only after inputs were set, and only if ``inputs_differ``),
-  :meth:`~TableLifecycle._advance` (``advance``), ``update_outputs``, finite outputs.
+- DoStep (:meth:`TableLifecycle._step`, one algorithm for both versions): the call's
+  arguments, the inputs' ranges and ``apply_inputs`` (only after inputs were set, and
+  only if ``inputs_differ``), the step budget, the dense output of exact flows or
+  ``advance``, ``output_values``, finite outputs;
+- FMU state (:meth:`TableLifecycle._get_fmu_state`, ``_set_fmu_state``): the whole
+  state as plain JSON values.
 
-A model with a physics core implements ``output_values`` (its Real outputs as one
-list of floats, in value-reference order); ``update_outputs`` writes them into the
-attributes. The FMI 2.0 adapter keeps the list itself (fmi2GetReal is then a lookup)
-and, where the core offers an exact flow, interpolates it at fine communication
-steps (``publish`` turns the interpolated values into the outputs; see
-:mod:`rigidfmu.core.dense`).
+A model implements ``output_values``: its Real outputs as one list of floats in
+value-reference order (``OutputLayout`` of its table names the positions). That list,
+``self._out``, is the only copy of the Real outputs: both adapters' getters read it.
+Where the core offers an exact flow, fine communication steps interpolate it
+(``publish`` turns the interpolated values into the outputs; see :mod:`rigidfmu.core.dense`).
 
 This module imports neither pythonfmu nor pythonfmu3; the adapters translate the
 :class:`FmuError` raised here into their FMI version's status and log.
@@ -30,37 +31,75 @@ import numpy as np
 
 from ..core.dense import DenseOutput, cell_length
 from ..core.integrators import StepBudgetExceeded
-from .errors import FmuError
-from .table import DEFAULT_TOLERANCE, DIMS
+from .errors import FmuDiscard, FmuError
+from .table import DEFAULT_TOLERANCE, DIMS, OutputLayout
+
+# The bundled package is called rigidfmu_<hash of its sources> inside an FMU: FMU states name the
+# build they belong to.
+BUILD = __name__.split(".")[0]
+STATE_FORMAT = 1
+_PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
 
 
 class TableLifecycle:
-    """Checks and hook calls shared by the FMI 2.0 and FMI 3.0 adapters.
+    """Checks, hook calls, the step algorithm and the FMU state shared by both FMI adapters.
 
-    The adapter sets ``self._rows`` (scalar or array-element name -> (Var, index)),
-    ``time``, ``tolerance`` and ``initialized``, and the prefix of the FMI function
-    names in its messages (``FMI``).
+    The adapter registers its variables, fills ``self._rows`` (scalar or array-element name
+    -> (Var, index), in value-reference order) and then calls :meth:`_init_lifecycle`; it sets
+    the prefix of the FMI function names in its messages (``FMI``).
     """
+    VARIABLES: tuple = ()
     DEFAULT_TOLERANCE = DEFAULT_TOLERANCE
     MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
     FMI = "fmi2"
+    # Internal steps one doStep may take (~0.3-0.9 ms each): bounds the time of a call. A
+    # longer step is discarded (Discard) with the step length that would be accepted.
+    MAX_INTERNAL_STEPS: int | None = 100_000
+    DYNAMICS = None              # the core class of ``self.dyn`` (get_state / from_state)
+
+    def _init_lifecycle(self):
+        """The lifecycle's own state, after the adapter registered the variables."""
+        self.tolerance = self.DEFAULT_TOLERANCE
+        self.time = 0.0
+        self.initialized = False
+        self.discarded = False       # a step stopped half-way: only an FMU state restores it
+        self.dyn = None
+        self._inputs_dirty = True    # inputs set since the last step: check and hand them over
+        self._behind = False         # dyn lags self.time: the last steps were dense output
+        self._dense = None           # (flow key, DenseOutput, finish) of the exact flow in use
+        self.layout = OutputLayout(self.VARIABLES)
+        # the Real outputs, in value-reference order: the only copy (getters read it)
+        self._out = self.layout.flat({v.name: v.initial_value() for v in self.VARIABLES
+                                      if v.name in self.layout.slices})
 
     def _rows_of(self, causalities):
-        """[(scalar name, row, index)] of the given causalities, in value-reference order;
-        computed once per instance, as do_step asks for the same lists every step."""
+        """[(scalar name, row, index, position in self._out or None)] of the given causalities,
+        in value-reference order; computed once per instance, as a step asks for the same lists."""
         cache = self.__dict__.setdefault("_rows_cache", {})
         rows = cache.get(causalities)
         if rows is None:
-            rows = cache[causalities] = [(scalar, var, idx) for scalar, (var, idx) in self._rows.items()
-                                         if var.causality in causalities]
+            positions = self.layout.positions()
+            rows = cache[causalities] = [
+                (scalar, var, idx, positions.get((var.name, idx)))
+                for scalar, (var, idx) in self._rows.items() if var.causality in causalities]
         return rows
 
     def scalar_values(self, causalities):
         """(scalar name, row, value) for every scalar of the given causalities."""
-        for scalar, var, idx in self._rows_of(causalities):
+        out = self._out
+        for scalar, var, idx, pos in self._rows_of(causalities):
+            if pos is not None:
+                yield scalar, var, out[pos]
+                continue
             value = getattr(self, var.name)
             # .item(): plain Python numbers, so messages read "0", not "np.int64(0)"
             yield scalar, var, (value[idx].item() if idx else value)
+
+    def value_of(self, var):
+        """The value of a row: a Python scalar or a numpy array of its shape."""
+        if var.name in self.layout.slices:
+            return self.layout.value(self._out, var.name)
+        return getattr(self, var.name)
 
     # --- model hooks ----------------------------------------------------------------------
     def validate(self):
@@ -80,39 +119,15 @@ class TableLifecycle:
         """Hand the inputs set since the last step to the physics core (default: nothing)."""
 
     def output_values(self) -> list:
-        """The Real outputs in value-reference order, as floats (models with a physics core
-        implement this; a model may instead override update_outputs)."""
+        """The Real outputs in value-reference order, as floats (self.layout names them)."""
         raise NotImplementedError
 
     def update_outputs(self):
-        """The output attributes from output_values()."""
-        self._outputs_to_attributes(self.output_values())
+        """self._out from output_values()."""
+        self._out = self.output_values()
 
-    def _real_output_layout(self):
-        """[(name, number of scalars, array shape or None)] of the Real outputs in order."""
-        layout = self.__dict__.get("_real_output_layout_cache")
-        if layout is None:
-            layout = []
-            for _, var, _ in self._rows_of(("output",)):
-                if var.type == "Real" and (not layout or layout[-1][0] != var.name):
-                    dims = DIMS[var.shape] or None
-                    layout.append((var.name, math.prod(DIMS[var.shape]), dims))
-            self._real_output_layout_cache = layout
-        return layout
-
-    def _outputs_to_attributes(self, values):
-        i = 0
-        for name, n, dims in self._real_output_layout():
-            setattr(self, name, float(values[i]) if dims is None
-                    else np.array(values[i:i + n], dtype=float).reshape(dims))
-            i += n
-
-    def _attributes_to_outputs(self) -> list:
-        values = []
-        for name, _, dims in self._real_output_layout():
-            v = getattr(self, name)
-            values.extend([float(v)] if dims is None else np.ravel(v).tolist())
-        return values
+    def log_warning(self, msg: str):
+        raise NotImplementedError
 
     # --- checks ---------------------------------------------------------------------------
     def _check(self, causalities):
@@ -128,8 +143,9 @@ class TableLifecycle:
         names = cache.get(causalities)
         if names is None:
             names = cache[causalities] = list(dict.fromkeys(
-                var.name for _, var, _ in self._rows_of(causalities) if var.type == "Real"))
-        total = 0.0
+                var.name for _, var, _, pos in self._rows_of(causalities)
+                if var.type == "Real" and pos is None))
+        total = sum(self._out) if "output" in causalities else 0.0
         for name in names:
             value = getattr(self, name)
             total += value if isinstance(value, float) else float(value.sum())
@@ -225,6 +241,7 @@ class TableLifecycle:
         self.update_outputs()
         self._check_finite(("calculatedParameter", "output"), f"at t = {self.time!r} s")
         self.initialized = True
+        self._inputs_dirty = True
 
     def _advance(self, t_end):
         """``advance`` to t_end; a failed integration becomes FmuError (a step budget passes)."""
@@ -235,3 +252,123 @@ class TableLifecycle:
         except (ValueError, ArithmeticError) as exc:     # ZeroDivisionError was fatal before
             raise FmuError(f"integration failed in [{self.time!r}, {t_end!r}] s: {exc}"
                            f"{self.extreme_values_hint()}") from None
+
+    # --- the step ---------------------------------------------------------------------------
+    def _step(self, current_time, step_size):
+        """DoStep of both FMI versions: from self.time to self.time + step_size, outputs in
+        self._out. Raises FmuError (Error) or FmuDiscard (Discard: the step was not taken)."""
+        self._require_initialized()
+        if self.discarded:
+            raise FmuDiscard(f"{self.FMI}DoStep: the previous step was discarded half-way; restore "
+                             f"an FMU state saved before it ({self.FMI}SetFMUstate) or reset the FMU")
+        self._check_step_args(current_time, step_size)
+        if self._inputs_dirty:
+            self._check(("input",))
+            # a master may set the same values every step (fmpy does): only a change ends the
+            # dense output of the flow in use
+            if self.inputs_differ():
+                self._catch_up()         # the old inputs held until now
+                self.apply_inputs()
+            self._inputs_dirty = False
+        t_end = self.time + step_size
+        out = self._dense_values(t_end, step_size)
+        if out is None:
+            self._catch_up()
+            self._advance_dyn(t_end, step_size)
+            out = self.output_values()
+        else:
+            self._behind = True
+        self.time = t_end
+        self._out = out
+        total = sum(out)
+        if not math.isfinite(total) and not all(map(math.isfinite, out)):
+            self._check_finite(("output",), f"at t = {t_end!r} s")
+
+    def _advance_dyn(self, t_end, step_size):
+        """``advance`` within the step budget: a step that needs more is discarded."""
+        if self.dyn is not None:
+            self.dyn.max_steps = self.MAX_INTERNAL_STEPS
+        try:
+            self._advance(t_end)
+        except StepBudgetExceeded as exc:
+            if self.MAX_INTERNAL_STEPS is None:
+                raise
+            raise self._too_long(step_size, exc) from None
+
+    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
+        n, fmi = self.MAX_INTERNAL_STEPS, self.FMI
+        advice = "(the results do not depend on the communication step)"
+        if exc.estimate is not None:
+            ok = step_size * n / exc.estimate
+            return FmuDiscard(
+                f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
+                f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
+                f"{n} one {fmi}DoStep may take; nothing was computed: restore an FMU state "
+                f"({fmi}SetFMUstate) and use communication steps of at most {ok:.3g} s {advice}"
+                f"{self.extreme_values_hint()}")
+        self.discarded = True
+        done = exc.t_reached - self.time
+        limit = f"of at most {done:.3g} s" if done > 0.0 else "much shorter than that"
+        return FmuDiscard(
+            f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s took "
+            f"more than the {n} internal steps one {fmi}DoStep may take and reached only "
+            f"t = {exc.t_reached!r} s; restore an FMU state saved before the step "
+            f"({fmi}SetFMUstate) and use communication steps {limit} {advice}"
+            f"{self.extreme_values_hint()}")
+
+    # --- FMU state ------------------------------------------------------------------------
+    # The whole state as plain JSON values: the clock, every variable of the table, the flags
+    # and the physics core object's own snapshot (integrator state, step size, FSAL cache,
+    # counters, epochs, ...). Serialised as JSON with sorted keys and repr floats by the
+    # adapter, it is deterministic and every float round-trips exactly.
+    def _get_fmu_state(self) -> dict:
+        self._catch_up()
+        values = {}
+        for var in self.VARIABLES:
+            v = self.value_of(var)
+            values[var.name] = (_PY_TYPES[var.type](v) if var.shape == "scalar"
+                                else np.asarray(v, dtype=_PY_TYPES[var.type]).tolist())
+        return {"format": STATE_FORMAT, "model": type(self).__name__, "build": BUILD,
+                "time": float(self.time), "tolerance": float(self.tolerance),
+                "initialized": bool(self.initialized), "discarded": bool(self.discarded),
+                "values": values, "dyn": None if self.dyn is None else self.dyn.get_state()}
+
+    def _set_fmu_state(self, state):
+        name, fn = type(self).__name__, f"{self.FMI}SetFMUstate"
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise FmuError(f"{fn}: not an FMU state of the {name} FMU")
+        if state.get("model") != name:
+            raise FmuError(f"{fn}: the state belongs to the {state.get('model')} FMU, not to {name}")
+        if state.get("build") != BUILD:
+            raise FmuError(f"{fn}: the state was saved by another build of the FMU "
+                           f"({state.get('build')}; this is {BUILD}): FMU states are only valid "
+                           f"for the FMU that saved them")
+        # build everything first, so a malformed state changes nothing
+        try:
+            values = {}
+            for var in self.VARIABLES:
+                v = state["values"][var.name]
+                if var.shape == "scalar":
+                    values[var.name] = _PY_TYPES[var.type](v)
+                else:
+                    dtype = int if var.type == "Integer" else float
+                    values[var.name] = np.array(v, dtype=dtype).reshape(DIMS[var.shape])
+            out = self.layout.flat(values)
+            dyn = state["dyn"]
+            if dyn is not None:
+                if self.DYNAMICS is None:
+                    raise ValueError(f"{name} has no physics core object to restore")
+                dyn = self.DYNAMICS.from_state(dyn)
+            flags = (float(state["time"]), float(state["tolerance"]), bool(state["initialized"]),
+                     bool(state["discarded"]))
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise FmuError(f"{fn}: not a valid FMU state of the {name} FMU "
+                           f"({type(exc).__name__}: {exc})") from None
+        for attr, v in values.items():
+            if attr not in self.layout.slices:
+                setattr(self, attr, v)
+        self._out = out
+        self.dyn = dyn
+        self.time, self.tolerance, self.initialized, self.discarded = flags
+        self._inputs_dirty = True
+        self._behind, self._dense = False, None

@@ -116,6 +116,45 @@ class Var:
             raise ValueError(f"{scalar_name} = {value!r} is invalid: valid range is {self.range_text()}")
 
 
+class OutputLayout:
+    """Where each Real output row sits in a model's flat output list (value-reference order):
+    ``slices[name]``, derived from the table. The lifecycle keeps the outputs in that list only,
+    the models assemble it and the FMI adapters' getters read it by these positions; nothing
+    else counts indices. (A symmetric output would be 6 scalars in FMI 2.0 and 9 in FMI 3.0:
+    there is none.)"""
+
+    def __init__(self, variables):
+        self.slices: dict[str, slice] = {}
+        self.dims: dict[str, tuple] = {}
+        i = 0
+        for v in variables:
+            if v.causality == "output" and v.type == "Real":
+                if v.shape == "sym3":
+                    raise ValueError(f"output {v.name}: symmetric outputs have no one flat layout")
+                n = len(SHAPES[v.shape])
+                self.slices[v.name], self.dims[v.name] = slice(i, i + n), DIMS[v.shape]
+                i += n
+        self.size = i
+
+    def positions(self) -> dict:
+        """{(row name, index): position} for every scalar, indices row-major as in SHAPES."""
+        return {(name, idx): sl.start + k for name, sl in self.slices.items()
+                for k, idx in enumerate(np.ndindex(*self.dims[name]))}
+
+    def value(self, flat, name):
+        """Row ``name`` of a flat list: a float, or a numpy array of the row's shape."""
+        sl, dims = self.slices[name], self.dims[name]
+        return float(flat[sl.start]) if not dims else np.array(flat[sl], dtype=float).reshape(dims)
+
+    def flat(self, values) -> list:
+        """The flat list (plain floats) from {row name: value} of every output row."""
+        out: list = []
+        for name, dims in self.dims.items():
+            v = values[name]
+            out.extend([float(v)] if not dims else np.ravel(v).astype(float).tolist())
+        return out
+
+
 def scalar_name(var: Var, idx: tuple) -> str:
     if not idx:
         return var.name

@@ -5,16 +5,11 @@ An FMI 2.0 model class combines a model mixin (``rigidfmu.models``: its interfac
 table's ranges), ``start`` (build the physics core object once parameters are
 final), ``apply_inputs``/``inputs_differ`` (hand inputs to the core),
 ``advance`` (integrate to a time) and ``output_values``/``publish`` (the Real
-outputs as one list; or ``update_outputs`` setting attributes, for a model
-without a core). Everything FMI-specific lives here, so the physics core never
-imports pythonfmu.
-
-Fine communication steps: when the core reports an exact flow
-(``exact_flow_key``/``exact_sampler``), a step at least DENSE_MIN_STEPS_PER_CELL
-times shorter than a Chebyshev cell takes its outputs from the interpolant
-(:mod:`rigidfmu.core.dense`) and leaves the core behind; the core catches up
-(one exact evaluation) before anything else needs it: a changed input, a longer
-step, fmi2GetFMUstate.
+outputs as one list). The step algorithm, the checks and the FMU state are the
+FMI-version-free :class:`~rigidfmu.fmi.lifecycle.TableLifecycle`'s; what is FMI 2.0
+(pythonfmu's registration, fmi2GetReal and the other accessors, the serialised FMU
+state, the model description) lives here, so neither the physics core nor the models
+import pythonfmu.
 """
 from __future__ import annotations
 
@@ -26,25 +21,16 @@ import os
 import uuid
 from xml.etree.ElementTree import Element, SubElement, tostring
 
-import numpy as np
-
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real
 
-from ..core.integrators import StepBudgetExceeded
-from ..fmi.errors import FmuDiscard, FmuError
-from ..fmi.lifecycle import TableLifecycle
-from ..fmi.table import DIMS, UNITS, Var, expand
+from ..fmi.errors import FmuError
+from ..fmi.lifecycle import BUILD, TableLifecycle
+from ..fmi.table import UNITS, Var, expand
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
-_PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
-
-# The bundled package is called rigidfmu_<hash of its sources> inside an FMU: FMU states and the
-# GUID name the build they belong to.
-BUILD = __name__.split(".")[0]
-STATE_FORMAT = 1
 
 
 def _plain(value):
@@ -66,10 +52,6 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         if experiment is not None:
             cls.default_experiment = DefaultExperiment(**experiment)
 
-    # Internal steps one fmi2DoStep may take (~0.3-0.9 ms each): bounds the time of a call. A
-    # longer step is discarded (fmi2Discard) with the step length that would be accepted.
-    MAX_INTERNAL_STEPS = 100_000
-    DYNAMICS = None              # the core class of ``self.dyn`` (get_state / from_state)
     FEEDTHROUGH: dict = {}       # output row -> input rows it depends on within a step
 
     def __init__(self, **kwargs):
@@ -77,31 +59,19 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         # pythonfmu draws a uuid1 (time + this machine's MAC address) per object; the GUID is
         # derived from the model description's content instead, in to_xml
         self.guid = None
-        self.tolerance = self.DEFAULT_TOLERANCE
-        self.time = 0.0
-        self.initialized = False
-        self.discarded = False       # a step stopped half-way: only an FMU state restores it
-        self.dyn = None
         self._initial_stale = True   # outputs not yet computed from the parameters set so far
-        self._inputs_dirty = True    # inputs set since the last step: check and hand them over
-        # Models with output_values() keep their Real outputs in one list, self._out, in
-        # value-reference order: fmi2GetReal of them is a list lookup, not one call per value
-        self._flat = type(self).output_values is not TableLifecycle.output_values
-        self._rows = {}
-        n_out = 0
-        for var in self.VARIABLES:
-            setattr(self, var.name, var.initial_value())
+        self._rows = {scalar: (var, idx) for var in self.VARIABLES for scalar, idx in expand(var)}
+        self._init_lifecycle()
+        positions = self.layout.positions()
+        self._out_pos = {}           # value reference -> position in self._out: fmi2GetReal of
+        for var in self.VARIABLES:   # the outputs is a list lookup, not one call per value
+            if var.name not in self.layout.slices:
+                setattr(self, var.name, var.initial_value())
             for scalar, idx in expand(var):
-                self._rows[scalar] = (var, idx)
-                pos = None
-                if self._flat and var.causality == "output" and var.type == "Real":
-                    pos, n_out = n_out, n_out + 1
+                pos = positions.get((var.name, idx))
+                if pos is not None:
+                    self._out_pos[len(self.vars)] = pos
                 self.register_variable(self._scalar_variable(var, scalar, idx, pos))
-        if self._flat:
-            self._out = self._attributes_to_outputs()
-            self._out_pos = {vr: i for i, vr in enumerate(
-                vr for vr, v in self.vars.items()
-                if self._rows[v.name][0].causality == "output" and self._rows[v.name][0].type == "Real")}
 
     # --- registration ---------------------------------------------------------------------
     def _scalar_variable(self, var: Var, scalar: str, idx: tuple, pos: int | None = None):
@@ -167,74 +137,10 @@ class TableSlave(TableLifecycle, Fmi2Slave):
 
     def exit_initialization_mode(self):
         self._initialize()
-        self._inputs_dirty = True
-        if self._flat:
-            self._out = self._attributes_to_outputs()
 
     def do_step(self, current_time, step_size):
-        self._require_initialized()
-        if self.discarded:
-            raise FmuDiscard("fmi2DoStep: the previous step was discarded half-way; restore an "
-                             "FMU state saved before it (fmi2SetFMUstate) or reset the FMU")
-        self._check_step_args(current_time, step_size)
-        if self._inputs_dirty:
-            self._check(("input",))
-            # a master may set the same values every step (fmpy does): only a change ends the
-            # dense output of the flow in use
-            if self.inputs_differ():
-                self._catch_up()         # the old inputs held until now
-                self.apply_inputs()
-            self._inputs_dirty = False
-        t_end = self.time + step_size
-        if not self._flat:
-            self._advance_dyn(t_end, step_size)
-            self.time = t_end
-            self.update_outputs()
-            self._check_finite(("output",), f"at t = {t_end!r} s")
-            return True
-        out = self._dense_values(t_end, step_size)
-        if out is None:
-            self._catch_up()
-            self._advance_dyn(t_end, step_size)
-            out = self.output_values()
-        else:
-            self._behind = True
-        self.time = t_end
-        self._out = out
-        total = sum(out)
-        if not math.isfinite(total) and not all(map(math.isfinite, out)):
-            self._outputs_to_attributes(out)
-            self._check_finite(("output",), f"at t = {t_end!r} s")
+        self._step(current_time, step_size)
         return True
-
-    def _advance_dyn(self, t_end, step_size):
-        if self.dyn is not None:
-            self.dyn.max_steps = self.MAX_INTERNAL_STEPS
-        try:
-            self._advance(t_end)
-        except StepBudgetExceeded as exc:
-            raise self._too_long(step_size, exc) from None
-
-    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
-        n = self.MAX_INTERNAL_STEPS
-        advice = "(the results do not depend on the communication step)"
-        if exc.estimate is not None:
-            ok = step_size * n / exc.estimate
-            return FmuDiscard(
-                f"fmi2DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
-                f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
-                f"{n} one fmi2DoStep may take; nothing was computed: restore an FMU state "
-                f"(fmi2SetFMUstate) and use communication steps of at most {ok:.3g} s {advice}"
-                f"{self.extreme_values_hint()}")
-        self.discarded = True
-        done = exc.t_reached - self.time
-        limit = f"of at most {done:.3g} s" if done > 0.0 else "much shorter than that"
-        return FmuDiscard(
-            f"fmi2DoStep: a communication step of {step_size:g} s from t = {self.time!r} s took "
-            f"more than the {n} internal steps one fmi2DoStep may take and reached only "
-            f"t = {exc.t_reached!r} s; restore an FMU state saved before the step "
-            f"(fmi2SetFMUstate) and use communication steps {limit} {advice}"
-            f"{self.extreme_values_hint()}")
 
     def log_warning(self, msg: str):
         self.log(msg, status=Fmi2Status.warning)
@@ -253,8 +159,6 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             self.validate()
             self.start(self.time, self.tolerance)
             self.update_outputs()
-            if self._flat:
-                self._out = self._attributes_to_outputs()
         except (ValueError, ArithmeticError):
             pass
 
@@ -286,14 +190,13 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             raise self._access_error(fn, vrs, kind) from None
 
     def get_real(self, vrs):
-        if self._flat:
-            if self._initial_stale and not self.initialized:
-                self._refresh_initial_outputs()
-            out, pos = self._out, self._out_pos
-            try:
-                return [out[pos[vr]] for vr in vrs]
-            except (KeyError, TypeError):
-                pass                 # parameters, or a wrong reference: the general path
+        if self._initial_stale and not self.initialized:
+            self._refresh_initial_outputs()
+        out, pos = self._out, self._out_pos
+        try:
+            return [out[pos[vr]] for vr in vrs]
+        except (KeyError, TypeError):
+            pass                     # parameters, or a wrong reference: the general path
         return self._get("fmi2GetReal", "Real", super().get_real, vrs)
 
     def get_integer(self, vrs):
@@ -317,65 +220,10 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     def set_string(self, vrs, values):
         raise self._access_error("fmi2SetString", vrs, "String")
 
-    # --- FMU state ------------------------------------------------------------------------
-    # The whole state as plain JSON values: the clock, every variable of the table, the flags
-    # and the physics core object's own snapshot (integrator state, step size, FSAL cache,
-    # counters, epochs, ...). fmi2GetFMUstate keeps this dict; serialising is JSON with
-    # sorted keys and repr floats, so it is deterministic and every float round-trips exactly.
-    def _get_fmu_state(self) -> dict:
-        self._catch_up()
-        if self._flat:
-            self._outputs_to_attributes(self._out)
-        values = {}
-        for var in self.VARIABLES:
-            v = getattr(self, var.name)
-            values[var.name] = (_PY_TYPES[var.type](v) if var.shape == "scalar"
-                                else np.asarray(v, dtype=_PY_TYPES[var.type]).tolist())
-        return {"format": STATE_FORMAT, "model": type(self).__name__, "build": BUILD,
-                "time": float(self.time), "tolerance": float(self.tolerance),
-                "initialized": bool(self.initialized), "discarded": bool(self.discarded),
-                "values": values, "dyn": None if self.dyn is None else self.dyn.get_state()}
-
+    # --- FMU state: TableLifecycle's dict, serialised as JSON -----------------------------------
     def _set_fmu_state(self, state):
-        name = type(self).__name__
-        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-            raise FmuError(f"fmi2SetFMUstate: not an FMU state of the {name} FMU")
-        if state.get("model") != name:
-            raise FmuError(f"fmi2SetFMUstate: the state belongs to the {state.get('model')} FMU, "
-                           f"not to {name}")
-        if state.get("build") != BUILD:
-            raise FmuError(f"fmi2SetFMUstate: the state was saved by another build of the FMU "
-                           f"({state.get('build')}; this is {BUILD}): FMU states are only valid "
-                           f"for the FMU that saved them")
-        # build everything first, so a malformed state changes nothing
-        try:
-            values = {}
-            for var in self.VARIABLES:
-                v = state["values"][var.name]
-                if var.shape == "scalar":
-                    values[var.name] = _PY_TYPES[var.type](v)
-                else:
-                    dtype = int if var.type == "Integer" else float
-                    values[var.name] = np.array(v, dtype=dtype).reshape(DIMS[var.shape])
-            dyn = state["dyn"]
-            if dyn is not None:
-                if self.DYNAMICS is None:
-                    raise ValueError(f"{name} has no physics core object to restore")
-                dyn = self.DYNAMICS.from_state(dyn)
-            flags = (float(state["time"]), float(state["tolerance"]), bool(state["initialized"]),
-                     bool(state["discarded"]))
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-            raise FmuError(f"fmi2SetFMUstate: not a valid FMU state of the {name} FMU "
-                           f"({type(exc).__name__}: {exc})") from None
-        for attr, v in values.items():
-            setattr(self, attr, v)
-        self.dyn = dyn
-        self.time, self.tolerance, self.initialized, self.discarded = flags
+        super()._set_fmu_state(state)
         self._initial_stale = True
-        self._inputs_dirty = True
-        self._behind, self._dense = False, None
-        if self._flat:
-            self._out = self._attributes_to_outputs()
 
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:

@@ -99,6 +99,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     """FMI 3.0 co-simulation adapter of a model mixin's ``VARIABLES`` and hooks."""
     VARIABLES: tuple[Var, ...] = ()
     FMI = "fmi3"
+    MAX_INTERNAL_STEPS = None    # no step budget (yet): a runaway step ends in LieDP45's own cap
     AUTHOR = "rigid-body FMU team"
     LICENSE = "MIT"
     VERSION = "0.1.0"
@@ -116,12 +117,10 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
         self.description = getattr(type(self), "description", None)
         experiment = getattr(type(self), "EXPERIMENT", None)
         self.default_experiment = DefaultExperiment(**experiment) if experiment else None
-        self.tolerance = self.DEFAULT_TOLERANCE
-        self.time = 0.0
-        self.initialized = False
         self.stepped = False
-        self.dyn = None
-        self._rows = {}
+        self._rows = {element: (var, idx) for var in self.VARIABLES
+                      for element, idx in element_names(var)}
+        self._init_lifecycle()
         self._vars_by_name = {}
         self.register_variable(Float64(
             "time", causality=Fmi3Causality.independent, variability=Fmi3Variability.continuous,
@@ -129,9 +128,8 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
             setter=self._refuse_setting("time", "independent")))
         units = ["s"]
         for var in self.VARIABLES:
-            setattr(self, var.name, var.initial_value())
-            for element, idx in element_names(var):
-                self._rows[element] = (var, idx)
+            if var.name not in self.layout.slices:
+                setattr(self, var.name, var.initial_value())
             self.register_variable(self._variable(var))
             if var.unit is not None and var.unit not in units:
                 units.append(var.unit)
@@ -148,7 +146,17 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
         name, shape = var.name, var.shape
         dims = DIMS[shape]
         py_type = _PY_TYPES[var.type]
-        if not dims:
+        if name in self.layout.slices:      # the outputs' one copy, self._out
+            sl = self.layout.slices[name]
+            if not dims:
+                i = sl.start
+
+                def getter():
+                    return self._out[i]
+            else:
+                def getter():
+                    return self._out[sl]
+        elif not dims:
             def getter():
                 return getattr(self, name)
         else:
@@ -162,6 +170,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                 if var.causality == "parameter" and self.initialized:
                     raise FmuRefusal(f"{name} is a fixed parameter: it can only be set before "
                                      f"fmi3ExitInitializationMode")
+                self._inputs_dirty = True
                 if not dims:
                     setattr(self, name, py_type(value))
                     return
@@ -226,23 +235,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
         try:
             self._require_initialized()
             self._adopt_start_time(current_time)
-            self._check_step_args(current_time, step_size)
-            self._check(("input",))
-            if self.inputs_differ():
-                self._catch_up()                 # the old inputs held until now
-                self.apply_inputs()
-            t_end = self.time + step_size
-            out = self._dense_values(t_end, step_size)
-            if out is None:
-                self._catch_up()
-                self._advance(t_end)
-                self.time = t_end
-                self.update_outputs()
-            else:
-                self._behind = True
-                self.time = t_end
-                self._outputs_to_attributes(out)
-            self._check_finite(("output",), f"at t = {t_end!r} s")
+            self._step(current_time, step_size)
         except FmuError as exc:
             status = Fmi3Status(exc.fmi_status)
             self.log(str(exc), status=status)

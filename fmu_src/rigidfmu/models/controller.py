@@ -55,8 +55,9 @@ class DetumblerModel:
         # stateless: the step only re-evaluates the law (update_outputs) on the held inputs
         pass
 
-    def update_outputs(self):
+    def output_values(self) -> list:
+        """tau (the only Real output) for the held input omega; the flag saturated with it."""
         omega = np.asarray(self.omega, dtype=float)
-        self.tau = rate_damping_torque(omega, self.K, self.tau_max, self.omega_ref)
         self.saturated = is_saturated(omega, self.K, self.tau_max, self.omega_ref)
+        return rate_damping_torque(omega, self.K, self.tau_max, self.omega_ref).tolist()
 
