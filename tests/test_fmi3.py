@@ -7,6 +7,7 @@ return. The results must be the same to the bit.
 """
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -271,3 +272,60 @@ def test_repeated_refusals_neither_crash_nor_leak(fmi3_dir):
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.split() == ["40", "0"]
+
+
+def test_both_fmi_versions_discard_a_too_long_step_the_same_way(fmi3_dir, spin):
+    """The step budget is the shared lifecycle's: a communication step that needs more internal
+    steps than one doStep may take is discarded before any work, with the same estimate and the
+    same longest acceptable step in FMI 2.0 and 3.0; a shorter step then continues both alike."""
+    import runner
+
+    start, dt, huge = {"integrator": 1, "omega0": 20.0, "theta0": 1.2}, 0.1, 1e6
+    log2 = Log()
+    runner._listening.append(log2)
+    try:
+        inst2 = spin.start(spin.new("budget"), start)
+        inst2.doStep(0.0, dt)
+        saved = inst2.getFMUstate()
+        with pytest.raises(FMICallException) as exc2:
+            inst2.doStep(dt, huge)
+        message2 = log2[-1][1]
+        inst2.setFMUstate(saved)                        # FMI 2.0: stepFailed until restored
+        inst2.doStep(dt, dt)
+        omega2 = [spin.get(inst2, f"omega[{i}]") for i in (1, 2, 3)]
+        inst2.freeFMUstate(saved)
+        inst2.freeInstance()
+    finally:
+        runner._listening.remove(log2)
+
+    fmu3 = fmi3_dir / "Spinner.fmu"
+    md = read_model_description(str(fmu3))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipdir = extract(str(fmu3))
+    log3 = []
+    inst3 = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="Spinner",
+                      instanceName="budget")
+    inst3.instantiate(logMessage=lambda env, st, cat, msg: log3.append((int(st), msg.decode())))
+    try:
+        inst3.enterInitializationMode(startTime=0.0)
+        inst3.setInt32([vr["integrator"]], [1])
+        inst3.setFloat64([vr["omega0"], vr["theta0"]], [20.0, 1.2])
+        inst3.exitInitializationMode()
+        inst3.doStep(0.0, dt)
+        with pytest.raises(FMICallException) as exc3:
+            inst3.doStep(dt, huge)
+        message3 = log3[-1]
+        inst3.doStep(dt, dt)                            # nothing was computed: retry shorter
+        omega3 = list(inst3.getFloat64([vr["omega"]], nValues=3))
+    finally:
+        inst3.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+    assert exc2.value.status == exc3.value.status == 2             # fmi2Discard, fmi3Discard
+    assert message3[0] == 2
+    head2, _, tail2 = message2.partition("nothing was computed: ")
+    head3, _, tail3 = message3[1].partition("nothing was computed: ")
+    assert "needs about" in head2 and head3 == head2.replace("fmi2", "fmi3")
+    longest = [re.search(r"communication steps of at most (\S+) s", t).group(1) for t in (tail2, tail3)]
+    assert longest[0] == longest[1] and 0.0 < float(longest[0]) < huge
+    assert omega3 == omega2

@@ -54,8 +54,12 @@ class TableLifecycle:
     FMI = "fmi2"
     # Internal steps one doStep may take (~0.3-0.9 ms each): bounds the time of a call. A
     # longer step is discarded (Discard) with the step length that would be accepted.
-    MAX_INTERNAL_STEPS: int | None = 100_000
+    MAX_INTERNAL_STEPS = 100_000
     DYNAMICS = None              # the core class of ``self.dyn`` (get_state / from_state)
+    # what a master does after a discarded step, in its FMI version's terms ({fmi}: FMI)
+    RETRY_UNCHANGED = "restore an FMU state ({fmi}SetFMUstate) and use"
+    RETRY_AFTER_HALF_WAY = "restore an FMU state saved before the step ({fmi}SetFMUstate) and use"
+    RECOVER = "restore an FMU state saved before it ({fmi}SetFMUstate) or reset the FMU"
 
     def _init_lifecycle(self):
         """The lifecycle's own state, after the adapter registered the variables."""
@@ -259,8 +263,8 @@ class TableLifecycle:
         self._out. Raises FmuError (Error) or FmuDiscard (Discard: the step was not taken)."""
         self._require_initialized()
         if self.discarded:
-            raise FmuDiscard(f"{self.FMI}DoStep: the previous step was discarded half-way; restore "
-                             f"an FMU state saved before it ({self.FMI}SetFMUstate) or reset the FMU")
+            raise FmuDiscard(f"{self.FMI}DoStep: the previous step was discarded half-way; "
+                             f"{self.RECOVER.format(fmi=self.FMI)}")
         self._check_step_args(current_time, step_size)
         if self._inputs_dirty:
             self._check(("input",))
@@ -291,8 +295,6 @@ class TableLifecycle:
         try:
             self._advance(t_end)
         except StepBudgetExceeded as exc:
-            if self.MAX_INTERNAL_STEPS is None:
-                raise
             raise self._too_long(step_size, exc) from None
 
     def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
@@ -303,18 +305,17 @@ class TableLifecycle:
             return FmuDiscard(
                 f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
                 f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
-                f"{n} one {fmi}DoStep may take; nothing was computed: restore an FMU state "
-                f"({fmi}SetFMUstate) and use communication steps of at most {ok:.3g} s {advice}"
-                f"{self.extreme_values_hint()}")
+                f"{n} one {fmi}DoStep may take; nothing was computed: "
+                f"{self.RETRY_UNCHANGED.format(fmi=fmi)} communication steps of at most {ok:.3g} s "
+                f"{advice}{self.extreme_values_hint()}")
         self.discarded = True
         done = exc.t_reached - self.time
         limit = f"of at most {done:.3g} s" if done > 0.0 else "much shorter than that"
         return FmuDiscard(
             f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s took "
             f"more than the {n} internal steps one {fmi}DoStep may take and reached only "
-            f"t = {exc.t_reached!r} s; restore an FMU state saved before the step "
-            f"({fmi}SetFMUstate) and use communication steps {limit} {advice}"
-            f"{self.extreme_values_hint()}")
+            f"t = {exc.t_reached!r} s; {self.RETRY_AFTER_HALF_WAY.format(fmi=fmi)} communication "
+            f"steps {limit} {advice}{self.extreme_values_hint()}")
 
     # --- FMU state ------------------------------------------------------------------------
     # The whole state as plain JSON values: the clock, every variable of the table, the flags

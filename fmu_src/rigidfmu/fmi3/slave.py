@@ -14,7 +14,8 @@ What differs from FMI 2.0:
 - the independent variable ``time`` (value reference 0) is declared, as FMI 3.0 requires.
 - pythonfmu3 0.3.4's native layer (which we do not replace) turns every Python exception
   into fmi3Fatal: a refusal in fmi3ExitInitializationMode (or a refused fmi3Set*) is therefore
-  fmi3Fatal, with our message; a refusal in fmi3DoStep is returned as fmi3Error and logged.
+  fmi3Fatal, with our message; a refusal in fmi3DoStep is returned as fmi3Error and logged, a
+  step beyond the step budget as fmi3Discard, exactly as in FMI 2.0 (the shared lifecycle).
   That layer also releases its references to the slave class, the instance and its log
   queue twice after an exception (see :func:`_native_entry`); we compensate.
 - pythonfmu3 0.3.4 passes neither the tolerance nor the start time of
@@ -99,7 +100,11 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     """FMI 3.0 co-simulation adapter of a model mixin's ``VARIABLES`` and hooks."""
     VARIABLES: tuple[Var, ...] = ()
     FMI = "fmi3"
-    MAX_INTERNAL_STEPS = None    # no step budget (yet): a runaway step ends in LieDP45's own cap
+    # the step budget is the lifecycle's, as in FMI 2.0; these FMUs cannot restore FMU states
+    # (pythonfmu3), but a step discarded before any work leaves the FMU where it was
+    RETRY_UNCHANGED = "retry from this point with"
+    RETRY_AFTER_HALF_WAY = "instantiate the FMU again (it cannot restore FMU states) and use"
+    RECOVER = "instantiate the FMU again (it cannot restore FMU states)"
     AUTHOR = "rigid-body FMU team"
     LICENSE = "MIT"
     VERSION = "0.1.0"
