@@ -27,6 +27,7 @@ second instance reproduces it bit for bit.
 from __future__ import annotations
 
 import math
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -49,6 +50,24 @@ def _fit_matrix() -> np.ndarray:
 
 
 _M = _fit_matrix()
+
+
+class ExactSampler(NamedTuple):
+    """What a physics core offers for the dense output of the exact flow it uses.
+
+    ``sample(t)`` gives the flow's smooth values at any t without changing the core;
+    ``finish(values)`` (None: the values are the outputs already) turns interpolated samples
+    into the core's smooth outputs; ``t0`` is the grid origin (the flow's epoch, so a restored
+    state builds the same cells), ``rate`` bounds how fast the values turn (rad/s) and
+    ``scale`` gives each sampled value's typical magnitude (the tail test's reference)."""
+    t0: float
+    rate: float
+    sample: Callable[[float], list]
+    scale: Sequence[float]
+    finish: Callable[[list], list] | None = None
+
+    def dense_output(self) -> "DenseOutput":
+        return DenseOutput(self.sample, self.t0, cell_length(self.rate), self.scale, rate=self.rate)
 
 
 def cell_length(rate: float) -> float:

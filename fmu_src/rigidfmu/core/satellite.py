@@ -13,21 +13,24 @@ sec. 7.3 (Newton-Euler equations about the center of mass); gravity-gradient
 torque: Hughes, *Spacecraft Attitude Dynamics*, 1986, sec. 8.1, eq. 8.1.11.
 The point-mass orbit does not feel the attitude (the gravity-gradient force on
 a 0.5 m body is ~1e-13 of the central force), so translation and rotation are
-integrated as two sub-problems that share only the torque's dependence on r.
+integrated as two sub-problems that share only the torque's dependence on r:
+the orbit is a Kepler arc (``core.orbit``), the attitude one of the schemes of
+``core.attitude``, chosen in one place (:meth:`SatelliteDynamics._scheme`); with a
+force or ``integrator = 1`` one Lie-group RK integrates all 18 states.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import gravity_gradient, inertia
-from .dense import DenseOutput, cell_length
-from .gravity_gradient import GravityGradientAxisymmetric
+from . import inertia
+from .attitude import FreePrecession, GravityGradientPrecession, LieGroupRK
+from .dense import ExactSampler
 from .integrators import LieDP45, check_step_budget, kepler_flow
-from .so3 import cross, quat_to_rot9, rot9_to_quat
-from .theory import AxisymmetricFreeBody
+from .orbit import KeplerArc
+from .so3 import cross, quat_to_rot9
 
 SCHEME_SPLIT = 0     # exact flows where they exist (Kepler orbit, torque-free axisymmetric
                      # attitude), the gravity gradient on an axisymmetric body by collocation in
@@ -84,7 +87,11 @@ def circular_orbit_velocity(r0, mu: float) -> np.ndarray:
 
 
 class SatelliteDynamics:
-    """Integrates the satellite from an initial state, to a tolerance, through any time grid."""
+    """Integrates the satellite from an initial state, to a tolerance, through any time grid.
+
+    The state: t, the orbit (r, v on the Kepler arc ``self.orbit`` from its epoch), the attitude
+    ``self._rot`` (t, omega, q; a LieDP45 that is also the RK scheme), the loads, the impact.
+    """
 
     def __init__(self, p: SatelliteParams, t0: float, r0, v0, q0, omega0,
                  tol: float = 1e-10, scheme: int = SCHEME_SPLIT):
@@ -103,18 +110,15 @@ class SatelliteDynamics:
         self.isotropic = bool(np.all(self.J == self.J[0, 0] * np.eye(3)))
         I = inertia.principal_moments(self.J)
         self.axisymmetric = bool(min(I[1] - I[0], I[2] - I[1]) <= _AXISYMMETRY_RTOL * I[2])
-        self._free = None  # (t_epoch, AxisymmetricFreeBody) while the exact attitude flow is in use
-        self._gg = None    # GravityGradientAxisymmetric while that scheme is in use
-        self._orbit_cells = None   # Chebyshev cells of the Kepler flow from _epoch (gravity gradient)
+        self._attitude = None      # the attitude scheme in use (core.attitude), None: choose anew
         self.F_ext = np.zeros(3)
         self.tau_ext = np.zeros(3)
         self.impacted = False
         self.t_impact = 0.0
         self.t = float(t0)
-        # orbit epoch for the exact flow: r(t) = kepler(r_ep, v_ep, t - t_ep)
-        self._epoch = (self.t, np.array(r0, dtype=float), np.array(v0, dtype=float))
-        self.r, self.v = self._epoch[1].copy(), self._epoch[2].copy()
-        self._epoch_rp = None      # periapsis radius of the epoch's conic, computed when needed
+        # the orbit: r(t) = kepler(r_ep, v_ep, t - t_ep) from the epoch
+        self.orbit = KeplerArc(self.mu, self.t, r0, v0)
+        self.r, self.v = self.orbit.r.copy(), self.orbit.v.copy()
         w0 = np.array(omega0, dtype=float)
         self._rot = LieDP45(self._rhs_rot, lambda x: x, self._scale_rot, tol, t0, w0, q0)
         self._all = None   # coupled integrator, created when needed
@@ -134,7 +138,7 @@ class SatelliteDynamics:
     def _rhs_rot(self, t, w, R):
         tau = self.tau_ext
         if self.p.gravity_gradient and not self.isotropic:
-            tau = tau + self.gravity_gradient_torque(self.orbit_at(t)[0], R)
+            tau = tau + self.gravity_gradient_torque(self.orbit.at(t)[0], R)
         return self._omega_dot(w, tau)
 
     def _rhs_all(self, t, x, R):
@@ -154,69 +158,48 @@ class SatelliteDynamics:
         vs = max(math.sqrt(float(x_old[3:6] @ x_old[3:6])), math.sqrt(self.mu / rn))
         return np.concatenate((np.full(3, rn), np.full(3, vs), self._scale_rot(x_old[6:9], x_new[6:9])))
 
-    # --- orbit ------------------------------------------------------------------------------
     def orbit_at(self, t):
-        t_ep, r_ep, v_ep = self._epoch
-        return kepler_flow(r_ep, v_ep, self.mu, t - t_ep)
+        """(r, v) on the current Kepler arc."""
+        return self.orbit.at(t)
 
-    def _orbit_period(self):
-        r, v = self.r, self.v
-        alpha = 2.0 / float(np.linalg.norm(r)) - float(v @ v) / self.mu
-        return 2.0 * math.pi / (math.sqrt(self.mu) * alpha ** 1.5) if alpha > 0.0 else math.inf
+    # --- the choice of scheme: the one place ---------------------------------------------------
+    COUPLED = "coupled"
 
-    def _periapsis_radius(self, r=None, v=None):
-        """r_p = a (1 - e) of the Kepler orbit through (r, v), the current state by default
-        (0 for a radial one)."""
-        if r is None:
-            r, v = self.r, self.v
-        h = cross(r, v)
-        e_vec = cross(v, h) / self.mu - r / float(np.linalg.norm(r))
-        return float(h @ h) / self.mu / (1.0 + float(np.linalg.norm(e_vec)))
+    def _scheme(self):
+        """The scheme of the next advance: COUPLED (one Lie-group RK on all 18 states: the user
+        asked for it, or a force acts), else the attitude scheme class of core.attitude."""
+        if self.scheme == SCHEME_COUPLED or bool(np.any(self.F_ext != 0.0)):
+            return self.COUPLED
+        if self.scheme == SCHEME_SPLIT and self.axisymmetric and not np.any(self.tau_ext != 0.0):
+            if self.isotropic or not self.p.gravity_gradient:
+                return FreePrecession           # torque-free: the exact flow
+            # the gravity gradient is the only torque: the free precession is exact and only
+            # the torque's effect is integrated (core.gravity_gradient)
+            return GravityGradientPrecession
+        return LieGroupRK
 
-    def _first_impact(self, t_a, t_b):
-        """Earliest time in (t_a, t_b] at which |r| = R_earth on the Kepler arc, or None."""
-        Re = self.p.R_earth
-        if self._epoch_rp is None:
-            self._epoch_rp = self._periapsis_radius()
-        if self._epoch_rp > Re * (1.0 + 1e-12):
-            return None            # the whole conic stays above the surface
-        period = self._orbit_period()
-        # a closed conic repeats itself: no impact within one revolution means none ever,
-        # so the search covers at most one period, in at most 8 chunks (bounded work for
-        # any step length)
-        if math.isfinite(period):
-            t_b, chunk = min(t_b, t_a + period), period / 8.0
-            n_chunks = max(1, min(8, math.ceil((t_b - t_a) / chunk)))
-        else:
-            chunk, n_chunks = t_b - t_a, 1
-        for k in range(n_chunks):
-            t0 = t_a + k * chunk
-            t1 = t_b if k == n_chunks - 1 else t_a + (k + 1) * chunk
-            r0, v0 = self.orbit_at(t0)
-            r1, v1 = self.orbit_at(t1)
-            t_hit_hi = None
-            if np.linalg.norm(r1) <= Re:
-                t_hit_hi = t1
-            elif r0 @ v0 < 0.0 < r1 @ v1:
-                # periapsis inside the chunk: a grazing pass may dip below and come back
-                lo, hi = t0, t1
-                for _ in range(200):
-                    mid = 0.5 * (lo + hi)
-                    rm, vm = self.orbit_at(mid)
-                    lo, hi = (mid, hi) if rm @ vm < 0.0 else (lo, mid)
-                    if hi - lo <= 1e-9 * max(1.0, abs(hi)):
-                        break
-                if np.linalg.norm(self.orbit_at(hi)[0]) <= Re:
-                    t_hit_hi = hi
-            if t_hit_hi is not None:
-                lo, hi = t0, t_hit_hi
-                for _ in range(200):   # bisection: |r| - Re > 0 at lo, <= 0 at hi
-                    mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if np.linalg.norm(self.orbit_at(mid)[0]) > Re else (lo, mid)
-                    if hi - lo <= 1e-12 * max(1.0, abs(hi)):
-                        break
-                return hi
-        return None
+    def _r_min(self) -> float:
+        """Closest approach of the orbit (bounds the gravity-gradient torque)."""
+        return max(self.orbit.periapsis(), self.p.R_earth)
+
+    def _propagator(self, kind):
+        """The attitude scheme of that kind, continuing the one in use or started now."""
+        if not isinstance(self._attitude, kind):
+            rot = self._rot
+            if kind is FreePrecession:
+                self._attitude = FreePrecession(rot, self.J)
+            elif kind is GravityGradientPrecession:
+                self._attitude = GravityGradientPrecession(rot, self.J, self.mu, self.orbit.positions,
+                                                           self._r_min())
+            else:
+                self._attitude = LieGroupRK(rot)
+        return self._attitude
+
+    @property
+    def _gg(self):
+        """The gravity-gradient scheme's core object while that scheme is in use, else None."""
+        a = self._attitude
+        return a.gg if isinstance(a, GravityGradientPrecession) else None
 
     # --- stepping ---------------------------------------------------------------------------
     def set_loads(self, F_ext, tau_ext):
@@ -225,72 +208,9 @@ class SatelliteDynamics:
         if not (np.array_equal(F_ext, self.F_ext) and np.array_equal(tau_ext, self.tau_ext)):
             self.F_ext, self.tau_ext = F_ext.copy(), tau_ext.copy()
             self._rot.invalidate()
-            self._free = None      # an exact flow restarts from the state where the loads change
-            self._gg = None
+            self._attitude = None  # a scheme restarts from the state where the loads change
             if self._all is not None:
                 self._all.invalidate()
-
-    def _h_hint(self):
-        w = float(np.linalg.norm(self._rot.x))
-        return 0.05 / max(w, 1e-3)
-
-    def _torque_free(self) -> bool:
-        return not np.any(self.tau_ext != 0.0) and (self.isotropic or not self.p.gravity_gradient)
-
-    def _gravity_gradient_scheme(self) -> bool:
-        """The gravity gradient is the only torque on an axisymmetric body: the free precession
-        is exact and only the torque's effect is integrated (core.gravity_gradient)."""
-        return (self.scheme == SCHEME_SPLIT and self.axisymmetric and self.p.gravity_gradient
-                and not self.isotropic and not np.any(self.tau_ext != 0.0))
-
-    def _advance_rotation(self, t_stop):
-        """Attitude to t_stop: the exact torque-free flow of an axisymmetric body where it
-        applies (evaluated from its epoch, so nothing accumulates), the interaction-picture
-        collocation under the gravity gradient alone, the RKMK integrator otherwise."""
-        rot = self._rot
-        if self.scheme == SCHEME_SPLIT and self.axisymmetric and self._torque_free():
-            if self._free is None:
-                self._free = (rot.t, AxisymmetricFreeBody.from_inertia(self.J, rot.R, rot.x, 1e-12))
-            t_ep, body = self._free
-            R, omega = body.state(t_stop - t_ep)
-        elif self._gravity_gradient_scheme():
-            self._free = None
-            if self._gg is None:
-                body = AxisymmetricFreeBody.from_inertia(self.J, rot.R, rot.x, 1e-12)
-                if self._epoch_rp is None:
-                    self._epoch_rp = self._periapsis_radius()
-                self._gg = GravityGradientAxisymmetric(
-                    body.I1, body.I3, body.e, self.mu, self._orbit_positions,
-                    max(self._epoch_rp, self.p.R_earth), rot.t, rot.R, rot.x)
-            self._gg.advance(t_stop)
-            R, omega = self._gg.attitude()
-        else:
-            self._free = self._gg = None
-            rot.advance(t_stop, self._h_hint(), max_steps=self.max_steps)
-            return
-        rot.t, rot.x, rot.q = t_stop, omega, np.array(rot9_to_quat(R.ravel().tolist()))
-        rot.invalidate()
-
-    def _orbit_positions(self, ts) -> np.ndarray:
-        """r at the increasing times ts, (len(ts), 3): Chebyshev cells of the Kepler flow (one
-        Kepler solve per cell instead of one per time; see core.dense), exact where they fail."""
-        cells = self._orbit_cells
-        if cells is None or cells.epoch is not self._epoch:
-            t_ep, r_ep, v_ep = self._epoch
-            rn = float(np.linalg.norm(r_ep))
-            # from the epoch, not the current state: the same cells after an FMU state restore
-            rp = max(self._periapsis_radius(r_ep, v_ep), 1e-3 * rn)
-            rate = float(np.linalg.norm(cross(r_ep, v_ep))) / rp ** 2 + 1e-12
-            cells = self._orbit_cells = DenseOutput(lambda t: self.orbit_at(t)[0].tolist(), t_ep,
-                                                    cell_length(rate), [rn] * 3, rate=rate)
-            cells.epoch = self._epoch
-        try:
-            r = cells.many(ts)
-            if r.dtype == float:
-                return r
-        except (ValueError, ArithmeticError):
-            pass
-        return np.array([self.orbit_at(t)[0] for t in ts])
 
     def advance(self, t_end: float) -> bool:
         """Advance to ``t_end``; False if the satellite hit the Earth first (state frozen there)."""
@@ -299,41 +219,37 @@ class SatelliteDynamics:
         if self.max_steps is not None:
             check_step_budget(self.steps_estimate(t_end), self.max_steps, self.t, t_end - self.t,
                               float(np.linalg.norm(self._rot.x)), self.tol)
-        if self._uses_coupled():
+        kind = self._scheme()
+        if kind is self.COUPLED:
             return self._advance_coupled(t_end)
-        t_hit = self._first_impact(self.t, t_end)
+        t_hit = self.orbit.first_impact(self.t, t_end, self.p.R_earth, self.r, self.v)
         t_stop = t_end if t_hit is None else t_hit
-        self._advance_rotation(t_stop)
-        self.r, self.v = self.orbit_at(t_stop)
+        self._propagator(kind).advance(t_stop, self.max_steps)
+        self.r, self.v = self.orbit.at(t_stop)
         self.t = t_stop
         if t_hit is not None:
             self._mark_impact(t_hit)
         return t_hit is None
 
-    def _make_coupled(self, t, x, q) -> LieDP45:
-        return LieDP45(self._rhs_all, lambda x: x[6:9], self._scale_all, self.tol, t, x, q)
-
-    def _uses_coupled(self) -> bool:
-        return self.scheme == SCHEME_COUPLED or bool(np.any(self.F_ext != 0.0))
-
     def steps_estimate(self, t_end: float) -> float:
         """About how many internal steps advance(t_end) takes (0 where exact flows apply)."""
         if self.impacted or t_end <= self.t:
             return 0.0
-        if self._uses_coupled():
+        kind = self._scheme()
+        if kind is self.COUPLED:
             integ = self._all if self._all is not None and self._all.t == self.t else self._rot
-            return integ.steps_estimate(t_end - self.t, self._h_hint())
-        if self.scheme == SCHEME_SPLIT and self.axisymmetric and self._torque_free():
+            return integ.steps_estimate(t_end - self.t, LieGroupRK(self._rot).h_hint())
+        if isinstance(self._attitude, kind):
+            return self._attitude.steps_estimate(t_end)
+        if kind is FreePrecession:
             return 0.0
-        if self._gravity_gradient_scheme():
-            if self._gg is not None:
-                return self._gg.steps_estimate(t_end)
-            body = AxisymmetricFreeBody.from_inertia(self.J, np.eye(3), self.omega, 1e-12)
-            rp = self._periapsis_radius() if self._epoch_rp is None else self._epoch_rp
-            h = gravity_gradient.max_step(body.I1, body.I3, self.mu, max(rp, self.p.R_earth),
-                                          float(np.linalg.norm(self.J @ self.omega)))
-            return gravity_gradient.steps_for(t_end - self.t, h)
-        return self._rot.steps_estimate(t_end - self.t, self._h_hint())
+        if kind is GravityGradientPrecession:
+            return GravityGradientPrecession.estimate(self.J, self.omega, self.mu, self._r_min(),
+                                                      t_end - self.t)
+        return LieGroupRK(self._rot).steps_estimate(t_end)
+
+    def _make_coupled(self, t, x, q) -> LieDP45:
+        return LieDP45(self._rhs_all, lambda x: x[6:9], self._scale_all, self.tol, t, x, q)
 
     def _advance_coupled(self, t_end):
         rot = self._rot
@@ -341,7 +257,7 @@ class SatelliteDynamics:
             self._all = self._make_coupled(self.t, np.concatenate((self.r, self.v, rot.x)), rot.q)
             self._all.h = rot.h
         Re = self.p.R_earth
-        ok = self._all.advance(t_end, self._h_hint(),
+        ok = self._all.advance(t_end, LieGroupRK(rot).h_hint(),
                                event=lambda t, x, q: math.sqrt(float(x[:3] @ x[:3])) - Re,
                                max_steps=self.max_steps)
         x = self._all.x
@@ -350,9 +266,8 @@ class SatelliteDynamics:
         # hand the attitude back so both schemes continue from one state
         rot.t, rot.x, rot.q, rot.h = self.t, x[6:9].copy(), self._all.q.copy(), self._all.h
         rot.invalidate()
-        self._free = self._gg = None
-        self._epoch = (self.t, self.r.copy(), self.v.copy())
-        self._epoch_rp = None
+        self._attitude = None
+        self.orbit = KeplerArc(self.mu, self.t, self.r, self.v)
         if not ok:
             self._mark_impact(self.t)
         return ok
@@ -366,12 +281,8 @@ class SatelliteDynamics:
     # the rest (mass properties, inverse inertia, flags) bit for bit. Plain JSON-able values.
     def get_state(self) -> dict:
         p = self.p
-        t_ep, r_ep, v_ep = self._epoch
-        free = None
-        if self._free is not None:
-            t_f, b = self._free
-            free = {"t": t_f, "I1": b.I1, "I3": b.I3, "e": b.e.tolist(), "R0": b.R0.tolist(),
-                    "omega0": b.omega0.tolist()}
+        epoch, epoch_rp = self.orbit.get_state()
+        a = self._attitude
         return {
             "params": {"m": p.m, "l": p.l, "m0": p.m0, "corner": [int(c) for c in p.corner],
                        "J_body": None if p.J_body is None else np.asarray(p.J_body, float).tolist(),
@@ -381,9 +292,10 @@ class SatelliteDynamics:
             "t": self.t, "r": self.r.tolist(), "v": self.v.tolist(),
             "F_ext": self.F_ext.tolist(), "tau_ext": self.tau_ext.tolist(),
             "impacted": bool(self.impacted), "t_impact": self.t_impact,
-            "epoch": {"t": t_ep, "r": r_ep.tolist(), "v": v_ep.tolist()},
-            "epoch_rp": self._epoch_rp, "free": free,
-            "gg": None if self._gg is None else self._gg.get_state(),
+            "epoch": epoch, "epoch_rp": epoch_rp,
+            "free": a.get_state() if isinstance(a, FreePrecession) else None,
+            "gg": a.get_state() if isinstance(a, GravityGradientPrecession) else None,
+            "rk": isinstance(a, LieGroupRK),
             "rot": self._rot.get_state(),
             "all": None if self._all is None else self._all.get_state(),
         }
@@ -405,16 +317,15 @@ class SatelliteDynamics:
         self.r, self.v = np.array(s["r"], dtype=float), np.array(s["v"], dtype=float)
         self.F_ext, self.tau_ext = np.array(s["F_ext"], dtype=float), np.array(s["tau_ext"], dtype=float)
         self.impacted, self.t_impact = bool(s["impacted"]), float(s["t_impact"])
-        ep = s["epoch"]
-        self._epoch = (float(ep["t"]), np.array(ep["r"], dtype=float), np.array(ep["v"], dtype=float))
-        self._epoch_rp = None if s["epoch_rp"] is None else float(s["epoch_rp"])
-        f = s["free"]
-        self._free = None if f is None else (float(f["t"]), AxisymmetricFreeBody(
-            float(f["I1"]), float(f["I3"]), np.array(f["e"], dtype=float),
-            np.array(f["R0"], dtype=float), np.array(f["omega0"], dtype=float)))
-        g = s["gg"]
-        self._gg = None if g is None else GravityGradientAxisymmetric.from_state(g, self._orbit_positions)
-        self._rot.set_state(s["rot"])
+        self.orbit = KeplerArc.from_state(self.mu, s["epoch"], s["epoch_rp"])
+        rot = self._rot
+        if s["free"] is not None:
+            self._attitude = FreePrecession.from_state(rot, s["free"])
+        elif s["gg"] is not None:
+            self._attitude = GravityGradientPrecession.from_state(rot, s["gg"], self.orbit.positions)
+        else:
+            self._attitude = LieGroupRK(rot) if s["rk"] else None
+        rot.set_state(s["rot"])
         a = s["all"]
         if a is None:
             self._all = None
@@ -469,20 +380,21 @@ class SatelliteDynamics:
     def exact_flow_key(self):
         """An object that identifies the exact flows in use, or None when the next step is not
         a pure evaluation of them (RK scheme, loads, gravity gradient, impact possible)."""
-        free = self._free
-        if free is None or self.impacted or self.scheme != SCHEME_SPLIT:
+        free = self._attitude
+        if not isinstance(free, FreePrecession) or self.impacted or self.scheme != SCHEME_SPLIT:
             return None
-        rp = self._epoch_rp
+        rp = self.orbit.rp
         if rp is None or not rp > self.p.R_earth * (1.0 + 1e-12):
             return None
         return free
 
     def exact_sampler(self):
-        """(t0, rate, sample, scale, finish) of the flows named by exact_flow_key(): sample(t)
-        gives smooth_outputs() at any t without changing self (finish is None: nothing to
-        derive); rate bounds how fast they turn."""
-        t_f, body = self._free
-        t_ep, r_ep, v_ep = self._epoch
+        """The ExactSampler (core.dense) of the flows named by exact_flow_key(): sample(t)
+        gives smooth_outputs() at any t without changing self (no finish: nothing to derive);
+        rate bounds how fast they turn."""
+        free, arc = self._attitude, self.orbit
+        t_f, body = free.t, free.body
+        t_ep, r_ep, v_ep = arc.t, arc.r, arc.v
         mu = self.mu
 
         def sample(t):
@@ -494,7 +406,7 @@ class SatelliteDynamics:
         # at most h / r_p^2 (at periapsis)
         spin = float(np.linalg.norm(body.L_inertial)) / body.I1 + abs(body.body_precession_rate)
         h = float(np.linalg.norm(cross(r_ep, v_ep)))
-        rate = max(spin + h / self._epoch_rp ** 2, 1e-9)
+        rate = max(spin + h / arc.rp ** 2, 1e-9)
         now = sample(t_f)          # at the epoch: the same cells for a restored state
         rn, vn = math.hypot(*now[0:3]), math.hypot(*now[3:6])
         wn = math.hypot(*now[15:18])
@@ -504,4 +416,4 @@ class SatelliteDynamics:
         Lmag = m * rn * vn + math.hypot(*now[26:29])
         scale = ([rn] * 3 + [vn] * 3 + [1.0] * 9 + [wn + 1e-300] * 3 + [rn] * 3 + [T + 1e-300, energy]
                  + [Lmag] * 3 + [math.hypot(*now[26:29]) + 1e-300] * 3)
-        return t_f, rate, sample, scale, None
+        return ExactSampler(t_f, rate, sample, scale)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import inertia
+from .dense import ExactSampler
 from .integrators import LieDP45, check_step_budget
 from .lagrange_flow import DegenerateTop, flow_from_state
 from .so3 import cross, quat_to_rot, quat_to_rot9, rot9_to_quat, rot_to_quat
@@ -128,8 +129,10 @@ class SpinnerDynamics:
         self.psi += math.remainder(psi_wrapped - self.psi, 2.0 * math.pi)
 
     def _exact_flow(self):
-        """The Lagrange-top flow through the current state, if the exact solution applies:
-        no applied torque, gravity, and a mass distribution symmetric about the rod."""
+        """The choice of scheme, in one place: the Lagrange-top flow through the current state
+        (built when first needed, then evaluated from that epoch) if the exact solution
+        applies: integrator 0, no applied torque, gravity, a mass distribution symmetric about
+        the rod, not degenerate; None: the Lie-group RK (``_rot``) integrates."""
         if self.scheme != SCHEME_EXACT or not self._symmetric or np.any(self.tau_ext != 0.0):
             self._flow = None
             return None
@@ -242,13 +245,14 @@ class SpinnerDynamics:
 
     # --- dense output of the exact flow (see core.dense) ------------------------------------
     def exact_flow_key(self):
-        """The exact flow in use, or None when the next step is not a pure evaluation of it."""
+        """The exact flow in use, or None when the next step is not a pure evaluation of it
+        (the flow _exact_flow chose and built is reset by a torque)."""
         if self.scheme != SCHEME_EXACT:
             return None
         return self._flow or None
 
     def exact_sampler(self):
-        """(t0, rate, sample, scale, finish) of the flow named by exact_flow_key():
+        """The ExactSampler (core.dense) of the flow named by exact_flow_key():
         finish(sample(t)) gives smooth_outputs() at any t without changing self, and rate
         bounds how fast the sampled values turn.
 
@@ -277,4 +281,4 @@ class SpinnerDynamics:
         w_max = math.sqrt(2.0 * T_max / min(J[0][0], J[2][2]))
         rate = w_max + 2.0 * flow.lam + 1e-9
         scale = [1.0] * 9 + [w_max + 1e-300] * 3 + [1e11]
-        return flow.t0, rate, sample, scale, finish
+        return ExactSampler(flow.t0, rate, sample, scale, finish)

@@ -1,7 +1,9 @@
-"""Closed-form solutions the models are checked against (textbook cases).
+"""Closed-form solutions the models are checked against (textbook cases): the oracles.
 
-Nothing here integrates an ODE: these are the exact answers, written from
-the cited formulas, used by the tests and the report to judge the FMUs.
+Nothing here integrates an ODE: these are the exact answers, written from the cited
+formulas, used by the tests and the report to judge the FMUs. Nothing here is used by the
+FMUs either (core.attitude, core.lagrange_flow and core.integrators hold the production
+flows): an oracle that shares code with what it judges cannot catch that code's errors.
 """
 from __future__ import annotations
 
@@ -9,8 +11,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from .so3 import expm_so3
 
 
 # --- orbits ----------------------------------------------------------------------------------
@@ -37,69 +37,72 @@ def radial_fall_time(r0: float, r1: float, mu: float) -> float:
 
 # --- torque-free axisymmetric rigid body -------------------------------------------------------
 
-@dataclass
 class AxisymmetricFreeBody:
-    """Torque-free body whose inertia is ``I1 (I - e e^T) + I3 e e^T`` (unit symmetry axis e).
+    """Torque-free axisymmetric body: the closed form, as the tests' oracle.
 
-    With ``L_i = R0 J omega0`` constant in the inertial frame and the body
-    rate precessing about e at ``lam = (I1 - I3)/I1 (e . omega0)``:
+    Inertia J with two equal principal moments I1 (transverse) and a distinct I3 about the
+    unit symmetry axis e. The angular momentum L = R0 J omega0 is fixed in space; the body
+    turns about L at |L|/I1 while the body rate cones about e at lam = (I1 - I3)/I1 (e . omega0):
 
-        omega(t) = exp(-t lam hat(e)) (R0^T L_i / I1) + lam e
-        R(t)     = exp(t hat(L_i) / I1) R0 exp(t lam hat(e))
+        R(t)     = Rot(L/|L|, |L| t / I1) R0 Rot(e, lam t)
+        omega(t) = Rot(e, -lam t) R0^T L / I1 + lam e
 
-    (Landau & Lifshitz, *Mechanics*, sec. 33; Goldstein, 3rd ed., sec. 5.6).
+    with Rot(k, a) = cos a I + sin a [k]x + (1 - cos a) k k^T (Rodrigues). Landau & Lifshitz,
+    *Mechanics*, sec. 33; Goldstein, 3rd ed., sec. 5.6. Written separately from the FMUs'
+    flow (core.attitude.TorqueFreeAxisymmetric: matrix exponentials of so3, J rebuilt from its
+    moments) so that the tests do not judge the production code by itself.
     """
-    I1: float
-    I3: float
-    e: np.ndarray
-    R0: np.ndarray
-    omega0: np.ndarray
+
+    def __init__(self, J, e, I1: float, I3: float, R0, omega0):
+        self.J = np.asarray(J, dtype=float)
+        self.e = np.asarray(e, dtype=float)
+        self.I1, self.I3 = float(I1), float(I3)
+        self.R0 = np.asarray(R0, dtype=float)
+        self.omega0 = np.asarray(omega0, dtype=float)
+        self.L = self.R0 @ self.J @ self.omega0
+        self.lam = (self.I1 - self.I3) / self.I1 * float(self.e @ self.omega0)
 
     @classmethod
     def from_inertia(cls, J, R0, omega0, rel_tol: float = 1e-9):
-        J = np.asarray(J, dtype=float)
-        vals, vecs = np.linalg.eigh(J)
-        # the distinct moment is the one not equal to the other two
-        if abs(vals[1] - vals[2]) <= rel_tol * vals[2]:
-            k, I1 = 0, 0.5 * (vals[1] + vals[2])
-        elif abs(vals[0] - vals[1]) <= rel_tol * vals[2]:
-            k, I1 = 2, 0.5 * (vals[0] + vals[1])
+        moments, axes = np.linalg.eigh(np.asarray(J, dtype=float))
+        if abs(moments[1] - moments[2]) <= rel_tol * moments[2]:
+            k = 0                       # the distinct moment is the smallest
+        elif abs(moments[0] - moments[1]) <= rel_tol * moments[2]:
+            k = 2                       # ... or the largest
         else:
-            raise ValueError(f"inertia is not axisymmetric: principal moments {vals.tolist()}")
-        return cls(I1, float(vals[k]), vecs[:, k], np.asarray(R0, float), np.asarray(omega0, float))
+            raise ValueError(f"inertia is not axisymmetric: principal moments {moments.tolist()}")
+        I1 = float(np.mean(np.delete(moments, k)))
+        return cls(J, axes[:, k], I1, float(moments[k]), R0, omega0)
 
-    def __post_init__(self):
-        # everything that does not depend on t, computed once: the flow is evaluated every step
-        self.e = np.asarray(self.e, dtype=float)
-        self.R0 = np.asarray(self.R0, dtype=float)
-        self.omega0 = np.asarray(self.omega0, dtype=float)
-        self._lam = (self.I1 - self.I3) / self.I1 * float(self.e @ self.omega0)
-        J = self.I1 * np.eye(3) + (self.I3 - self.I1) * np.outer(self.e, self.e)
-        self._L = self.R0 @ (J @ self.omega0)
-        self._L_over_I1 = self._L / self.I1
-        self._Lb_over_I1 = self.R0.T @ self._L_over_I1
-        self._lam_e = self._lam * self.e
+    @staticmethod
+    def _rot(axis, angle: float) -> np.ndarray:
+        n = float(np.linalg.norm(axis))
+        if n == 0.0:
+            return np.eye(3)
+        kx, ky, kz = np.asarray(axis, dtype=float) / n
+        K = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
+        k = np.array([kx, ky, kz])
+        return math.cos(angle) * np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * np.outer(k, k)
 
     @property
     def body_precession_rate(self) -> float:
         """lam: rate at which omega circles the symmetry axis in the body frame, rad/s."""
-        return self._lam
+        return self.lam
 
     @property
     def L_inertial(self) -> np.ndarray:
-        return self._L.copy()
-
-    def state(self, t: float):
-        """(R(t), omega(t)) with one evaluation of each exponential."""
-        E2 = expm_so3(t * self._lam_e)
-        R = expm_so3(t * self._L_over_I1) @ self.R0 @ E2
-        return R, E2.T @ self._Lb_over_I1 + self._lam_e
-
-    def omega(self, t: float) -> np.ndarray:
-        return self.state(t)[1]
+        return self.L.copy()
 
     def R(self, t: float) -> np.ndarray:
-        return self.state(t)[0]
+        Ln = float(np.linalg.norm(self.L))
+        return self._rot(self.L, Ln * t / self.I1) @ self.R0 @ self._rot(self.e, self.lam * t)
+
+    def omega(self, t: float) -> np.ndarray:
+        return self._rot(self.e, -self.lam * t) @ (self.R0.T @ self.L) / self.I1 + self.lam * self.e
+
+    def state(self, t: float):
+        """(R(t), omega(t))."""
+        return self.R(t), self.omega(t)
 
 
 # --- heavy symmetric (Lagrange) top ------------------------------------------------------------

@@ -29,7 +29,6 @@ import math
 
 import numpy as np
 
-from ..core.dense import DenseOutput, cell_length
 from ..core.integrators import StepBudgetExceeded
 from .errors import FmuDiscard, FmuError
 from .table import DEFAULT_TOLERANCE, DIMS, OutputLayout
@@ -200,8 +199,8 @@ class TableLifecycle:
         cached = self._dense
         if cached is None or cached[0] is not key:
             try:
-                t0, rate, sample, scale, finish = self.dyn.exact_sampler()
-                dense = DenseOutput(sample, t0, cell_length(rate), scale, rate=rate)
+                sampler = self.dyn.exact_sampler()
+                dense, finish = sampler.dense_output(), sampler.finish
             except (ValueError, ArithmeticError):
                 dense = finish = None    # extreme values: the direct path reports what fails
             cached = self._dense = (key, dense, finish)

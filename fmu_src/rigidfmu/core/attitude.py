@@ -1,0 +1,181 @@
+"""The satellite's attitude propagators: three schemes behind one small interface.
+
+Each scheme carries the attitude state ``rot`` (a :class:`~rigidfmu.core.integrators.LieDP45`
+holding t, omega = ``rot.x`` and the unit quaternion ``rot.q``) to a later time:
+
+    advance(t_stop, max_steps)     rot at t_stop (max_steps: the RK's step budget)
+    steps_estimate(t_end)          about how many internal steps advance(t_end) takes
+    get_state()                    what the scheme keeps besides rot, as plain JSON values
+
+- :class:`FreePrecession`: the exact torque-free flow of an axisymmetric body
+  (:class:`TorqueFreeAxisymmetric`), evaluated from its epoch, so nothing accumulates;
+- :class:`GravityGradientPrecession`: the free precession exact and the gravity gradient's
+  effect by Gauss collocation in the interaction picture (``core.gravity_gradient``);
+- :class:`LieGroupRK`: the DP5(4) Runge-Kutta-Munthe-Kaas integrator on Euler's equations,
+  any torque, any inertia.
+
+Which one applies is decided in one place, ``SatelliteDynamics._scheme``; the orbit (and the
+coupled integrator of ``integrator = 1`` or a force) is not an attitude scheme.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import gravity_gradient
+from .gravity_gradient import GravityGradientAxisymmetric
+from .so3 import expm_so3, rot9_to_quat
+
+
+@dataclass
+class TorqueFreeAxisymmetric:
+    """Torque-free body whose inertia is ``I1 (I - e e^T) + I3 e e^T`` (unit symmetry axis e).
+
+    With ``L_i = R0 J omega0`` constant in the inertial frame and the body
+    rate precessing about e at ``lam = (I1 - I3)/I1 (e . omega0)``:
+
+        omega(t) = exp(-t lam hat(e)) (R0^T L_i / I1) + lam e
+        R(t)     = exp(t hat(L_i) / I1) R0 exp(t lam hat(e))
+
+    (Landau & Lifshitz, *Mechanics*, sec. 33; Goldstein, 3rd ed., sec. 5.6). This is the
+    production flow; ``core.theory.AxisymmetricFreeBody`` is the tests' independent oracle.
+    """
+    I1: float
+    I3: float
+    e: np.ndarray
+    R0: np.ndarray
+    omega0: np.ndarray
+
+    @classmethod
+    def from_inertia(cls, J, R0, omega0, rel_tol: float = 1e-9):
+        J = np.asarray(J, dtype=float)
+        vals, vecs = np.linalg.eigh(J)
+        # the distinct moment is the one not equal to the other two
+        if abs(vals[1] - vals[2]) <= rel_tol * vals[2]:
+            k, I1 = 0, 0.5 * (vals[1] + vals[2])
+        elif abs(vals[0] - vals[1]) <= rel_tol * vals[2]:
+            k, I1 = 2, 0.5 * (vals[0] + vals[1])
+        else:
+            raise ValueError(f"inertia is not axisymmetric: principal moments {vals.tolist()}")
+        return cls(I1, float(vals[k]), vecs[:, k], np.asarray(R0, float), np.asarray(omega0, float))
+
+    def __post_init__(self):
+        # everything that does not depend on t, computed once: the flow is evaluated every step
+        self.e = np.asarray(self.e, dtype=float)
+        self.R0 = np.asarray(self.R0, dtype=float)
+        self.omega0 = np.asarray(self.omega0, dtype=float)
+        self._lam = (self.I1 - self.I3) / self.I1 * float(self.e @ self.omega0)
+        J = self.I1 * np.eye(3) + (self.I3 - self.I1) * np.outer(self.e, self.e)
+        self._L = self.R0 @ (J @ self.omega0)
+        self._L_over_I1 = self._L / self.I1
+        self._Lb_over_I1 = self.R0.T @ self._L_over_I1
+        self._lam_e = self._lam * self.e
+
+    @property
+    def body_precession_rate(self) -> float:
+        """lam: rate at which omega circles the symmetry axis in the body frame, rad/s."""
+        return self._lam
+
+    @property
+    def L_inertial(self) -> np.ndarray:
+        return self._L.copy()
+
+    def state(self, t: float):
+        """(R(t), omega(t)) with one evaluation of each exponential."""
+        E2 = expm_so3(t * self._lam_e)
+        R = expm_so3(t * self._L_over_I1) @ self.R0 @ E2
+        return R, E2.T @ self._Lb_over_I1 + self._lam_e
+
+    def get_state(self) -> dict:
+        return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "R0": self.R0.tolist(),
+                "omega0": self.omega0.tolist()}
+
+    @classmethod
+    def from_state(cls, s: dict) -> "TorqueFreeAxisymmetric":
+        return cls(float(s["I1"]), float(s["I3"]), np.array(s["e"], dtype=float),
+                   np.array(s["R0"], dtype=float), np.array(s["omega0"], dtype=float))
+
+
+def _set_attitude(rot, t, R, omega):
+    """Put an attitude computed by an exact scheme into the state rot (quaternion from R)."""
+    rot.t, rot.x, rot.q = t, omega, np.array(rot9_to_quat(R.ravel().tolist()))
+    rot.invalidate()
+
+
+class FreePrecession:
+    """The exact torque-free axisymmetric flow from the attitude ``rot`` holds now (the epoch)."""
+
+    def __init__(self, rot, J, t_epoch: float | None = None, body=None):
+        self.rot = rot
+        self.t = rot.t if t_epoch is None else float(t_epoch)
+        self.body = TorqueFreeAxisymmetric.from_inertia(J, rot.R, rot.x, 1e-12) if body is None else body
+
+    def advance(self, t_stop: float, max_steps=None):
+        R, omega = self.body.state(t_stop - self.t)
+        _set_attitude(self.rot, t_stop, R, omega)
+
+    def steps_estimate(self, t_end: float) -> float:
+        return 0.0                      # an evaluation, not steps
+
+    def get_state(self) -> dict:
+        return {"t": self.t, **self.body.get_state()}
+
+    @classmethod
+    def from_state(cls, rot, s: dict) -> "FreePrecession":
+        return cls(rot, None, float(s["t"]), TorqueFreeAxisymmetric.from_state(s))
+
+
+class GravityGradientPrecession:
+    """Gravity gradient alone on an axisymmetric body (``core.gravity_gradient``), from the
+    attitude ``rot`` holds now; ``positions(ts)``: the orbit, ``r_min``: its closest approach."""
+
+    def __init__(self, rot, J, mu: float, positions, r_min: float, gg=None):
+        self.rot = rot
+        if gg is None:
+            body = TorqueFreeAxisymmetric.from_inertia(J, rot.R, rot.x, 1e-12)
+            gg = GravityGradientAxisymmetric(body.I1, body.I3, body.e, mu, positions, r_min,
+                                             rot.t, rot.R, rot.x)
+        self.gg = gg
+
+    @staticmethod
+    def estimate(J, omega, mu: float, r_min: float, span: float) -> float:
+        """The steps a scheme started now (body rate omega) would take for ``span`` seconds."""
+        body = TorqueFreeAxisymmetric.from_inertia(J, np.eye(3), omega, 1e-12)
+        h = gravity_gradient.max_step(body.I1, body.I3, mu, r_min, float(np.linalg.norm(J @ omega)))
+        return gravity_gradient.steps_for(span, h)
+
+    def advance(self, t_stop: float, max_steps=None):
+        self.gg.advance(t_stop)
+        R, omega = self.gg.attitude()
+        _set_attitude(self.rot, t_stop, R, omega)
+
+    def steps_estimate(self, t_end: float) -> float:
+        return self.gg.steps_estimate(t_end)
+
+    def get_state(self) -> dict:
+        return self.gg.get_state()
+
+    @classmethod
+    def from_state(cls, rot, s: dict, positions) -> "GravityGradientPrecession":
+        return cls(rot, None, 0.0, None, 0.0, GravityGradientAxisymmetric.from_state(s, positions))
+
+
+class LieGroupRK:
+    """The Lie-group DP5(4) integrator ``rot`` itself, on Euler's equations with any torque."""
+
+    def __init__(self, rot):
+        self.rot = rot
+
+    def h_hint(self) -> float:
+        """First step: 0.05 rad of rotation at the current rate."""
+        return 0.05 / max(float(np.linalg.norm(self.rot.x)), 1e-3)
+
+    def advance(self, t_stop: float, max_steps=None):
+        self.rot.advance(t_stop, self.h_hint(), max_steps=max_steps)
+
+    def steps_estimate(self, t_end: float) -> float:
+        return self.rot.steps_estimate(t_end - self.rot.t, self.h_hint())
+
+    def get_state(self) -> None:
+        return None                     # all of it is rot's
