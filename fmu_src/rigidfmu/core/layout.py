@@ -30,6 +30,10 @@ class Blocks:
     def __contains__(self, name: str) -> bool:
         return name in self.slices
 
+    def __iter__(self):
+        """(name, size) of every block, in order: the pairs it was made from."""
+        return iter([(name, sl.stop - sl.start) for name, sl in self.slices.items()])
+
     def names(self) -> list[str]:
         return list(self.slices)
 

@@ -29,6 +29,7 @@ from . import inertia
 from .attitude import FreePrecession, GravityGradientPrecession, LieGroupRK
 from .dense import ExactSampler
 from .integrators import LieDP45, check_step_budget, kepler_flow
+from .layout import Blocks
 from .orbit import KeplerArc
 from .so3 import cross, quat_to_rot9
 
@@ -342,10 +343,10 @@ class SatelliteDynamics:
     def omega(self):
         return self._rot.x
 
-    # Published values, in this order (the FMU's output table follows it):
-    # r(3), v(3), R(9, row by row), omega(3), r_center(3), T_rot, E, L(3), L_spin(3).
+    # Published values, in this order (R row by row); SMOOTH names their positions
     SMOOTH_OUTPUTS = (("r", 3), ("v", 3), ("R", 9), ("omega", 3), ("r_center", 3), ("T_rot", 1),
                       ("E", 1), ("L", 3), ("L_spin", 3))
+    SMOOTH = Blocks(SMOOTH_OUTPUTS)
 
     def smooth_outputs(self) -> list:
         """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
@@ -408,12 +409,14 @@ class SatelliteDynamics:
         h = float(np.linalg.norm(cross(r_ep, v_ep)))
         rate = max(spin + h / arc.rp ** 2, 1e-9)
         now = sample(t_f)          # at the epoch: the same cells for a restored state
-        rn, vn = math.hypot(*now[0:3]), math.hypot(*now[3:6])
-        wn = math.hypot(*now[15:18])
+        S = self.SMOOTH
+        rn, vn = math.hypot(*now[S["r"]]), math.hypot(*now[S["v"]])
+        wn = math.hypot(*now[S["omega"]])
         m = self._m_total
-        T = abs(now[21])
+        T = abs(now[S["T_rot"]][0])
         energy = 0.5 * m * vn * vn + mu * m / rn + T
-        Lmag = m * rn * vn + math.hypot(*now[26:29])
-        scale = ([rn] * 3 + [vn] * 3 + [1.0] * 9 + [wn + 1e-300] * 3 + [rn] * 3 + [T + 1e-300, energy]
-                 + [Lmag] * 3 + [math.hypot(*now[26:29]) + 1e-300] * 3)
+        Ls = math.hypot(*now[S["L_spin"]])
+        scale = S.fill({"r": rn, "v": vn, "R": 1.0, "omega": wn + 1e-300, "r_center": rn,
+                        "T_rot": T + 1e-300, "E": energy, "L": m * rn * vn + Ls,
+                        "L_spin": Ls + 1e-300})
         return ExactSampler(t_f, rate, sample, scale)

@@ -25,6 +25,7 @@ import numpy as np
 from . import inertia
 from .dense import ExactSampler
 from .integrators import LieDP45, check_step_budget
+from .layout import Blocks
 from .lagrange_flow import DegenerateTop, flow_from_state
 from .so3 import cross, quat_to_rot, quat_to_rot9, rot9_to_quat, rot_to_quat
 
@@ -219,10 +220,12 @@ class SpinnerDynamics:
     def omega(self):
         return self._rot.x
 
-    # Published values, in this order (the FMU's output table follows it):
-    # R(9, row by row), omega(3), p_disk(3), theta, psi, E, L_z.
+    # Published values, in this order (R row by row); SMOOTH names their positions
     SMOOTH_OUTPUTS = (("R", 9), ("omega", 3), ("p_disk", 3), ("theta", 1), ("psi", 1), ("E", 1),
                       ("L_z", 1))
+    SMOOTH = Blocks(SMOOTH_OUTPUTS)
+    # what the dense output samples of the exact flow (finish derives the rest)
+    SAMPLED = Blocks((("R", 9), ("omega", 3), ("psi", 1)))
 
     def smooth_outputs(self) -> list:
         """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
@@ -261,15 +264,18 @@ class SpinnerDynamics:
         So finish takes theta from R, and psi from R too, on the 2 pi branch that the
         interpolated psi (accurate to ~0.01 rad by the scale given) points to."""
         flow = self._flow
+        S = self.SAMPLED
+        R_, w_, psi_ = S["R"], S["omega"], S["psi"].start
 
         def sample(t):
             R, w, psi = flow.state(t)
-            return R[0] + R[1] + R[2] + w + [psi]
+            return R[0] + R[1] + R[2] + w + [psi]       # the order of SAMPLED
 
         def finish(v):
-            psi_branch = math.atan2(v[2], -v[5])
-            psi = psi_branch + TWO_PI * round((v[12] - psi_branch) / TWO_PI)
-            return self._smooth(v[0:9], v[9:12], psi)
+            R9 = v[R_]
+            psi_branch = math.atan2(R9[2], -R9[5])      # R[1,3], R[2,3]: the axis R e3
+            psi = psi_branch + TWO_PI * round((v[psi_] - psi_branch) / TWO_PI)
+            return self._smooth(R9, v[w_], psi)
 
         # |omega|^2 <= 2 T / min(I1, I3) with the kinetic energy T = E - mgL u largest at the
         # lowest point u1 of the nutation band; the nutation itself adds its rate lam
@@ -280,5 +286,5 @@ class SpinnerDynamics:
         T_max = T0 + self.mgL * max(u0 - flow.u1, 0.0)
         w_max = math.sqrt(2.0 * T_max / min(J[0][0], J[2][2]))
         rate = w_max + 2.0 * flow.lam + 1e-9
-        scale = [1.0] * 9 + [w_max + 1e-300] * 3 + [1e11]
+        scale = S.fill({"R": 1.0, "omega": w_max + 1e-300, "psi": 1e11})
         return ExactSampler(flow.t0, rate, sample, scale, finish)

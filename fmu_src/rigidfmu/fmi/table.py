@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.layout import Assembly, Blocks
+
 # the tolerance of the models' default experiments, and of an FMU whose master sets none
 DEFAULT_TOLERANCE = 1e-10
 
@@ -117,24 +119,26 @@ class Var:
 
 
 class OutputLayout:
-    """Where each Real output row sits in a model's flat output list (value-reference order):
-    ``slices[name]``, derived from the table. The lifecycle keeps the outputs in that list only,
-    the models assemble it and the FMI adapters' getters read it by these positions; nothing
-    else counts indices. (A symmetric output would be 6 scalars in FMI 2.0 and 9 in FMI 3.0:
-    there is none.)"""
+    """Where each Real output row sits in a model's flat output list (value-reference order),
+    derived from the table: ``blocks`` (core.layout.Blocks) names the slice of every row. The
+    lifecycle keeps the outputs in that list only, the models assemble it from their core's
+    list (``assembly``) and the FMI adapters' getters read it by these positions; nothing else
+    counts indices. (A symmetric output would be 6 scalars in FMI 2.0 and 9 in FMI 3.0: there
+    is none.)"""
 
     def __init__(self, variables):
-        self.slices: dict[str, slice] = {}
-        self.dims: dict[str, tuple] = {}
-        i = 0
-        for v in variables:
-            if v.causality == "output" and v.type == "Real":
-                if v.shape == "sym3":
-                    raise ValueError(f"output {v.name}: symmetric outputs have no one flat layout")
-                n = len(SHAPES[v.shape])
-                self.slices[v.name], self.dims[v.name] = slice(i, i + n), DIMS[v.shape]
-                i += n
-        self.size = i
+        rows = [v for v in variables if v.causality == "output" and v.type == "Real"]
+        for v in rows:
+            if v.shape == "sym3":
+                raise ValueError(f"output {v.name}: symmetric outputs have no one flat layout")
+        self.blocks = Blocks((v.name, len(SHAPES[v.shape])) for v in rows)
+        self.slices = self.blocks.slices
+        self.dims = {v.name: DIMS[v.shape] for v in rows}
+        self.size = self.blocks.size
+
+    def assembly(self, core: Blocks, added) -> Assembly:
+        """How a model builds this list from its core's smooth outputs and the rows it adds."""
+        return self.blocks.assembly(core, added)
 
     def positions(self) -> dict:
         """{(row name, index): position} for every scalar, indices row-major as in SHAPES."""

@@ -16,7 +16,7 @@ from ..core.satellite import (SCHEME_COUPLED, SCHEME_SPLIT, SatelliteDynamics, S
                               circular_orbit_velocity, mass_properties)
 from ..core.so3 import quat_normalize, rot9_orthogonality_error, rot9_to_quat
 from ..fmi.errors import FmuError
-from ..fmi.table import DEFAULT_TOLERANCE, Var
+from ..fmi.table import DEFAULT_TOLERANCE, OutputLayout, Var
 from .refusals import check_j_body, check_usable_inertia
 
 _P = SatelliteParams()
@@ -149,10 +149,14 @@ class SatelliteModel:
         self.impacted = d.impacted
         return self.publish(d.smooth_outputs(), d.q.tolist())
 
+    # the table's Real outputs from the core's smooth outputs and the three the model adds
+    _ASSEMBLY = OutputLayout(VARIABLES).assembly(SatelliteDynamics.SMOOTH, ("q", "R_orth_err", "t_impact"))
+    _R = SatelliteDynamics.SMOOTH["R"]
+
     def publish(self, smooth: list, q: list | None = None) -> list:
         """The Real outputs in table order from the core's smooth outputs: q (from R unless
         given), R_orth_err and t_impact added."""
-        R = smooth[6:15]
+        R = smooth[self._R]
         if q is None:
             q = rot9_to_quat(R)
-        return smooth[0:15] + q + smooth[15:] + [rot9_orthogonality_error(R), self.dyn.t_impact]
+        return self._ASSEMBLY.build(smooth, (q, [rot9_orthogonality_error(R)], [self.dyn.t_impact]))

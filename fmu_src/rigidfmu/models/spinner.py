@@ -14,7 +14,7 @@ from ..core import inertia
 from ..core.so3 import rot9_orthogonality_error, rot9_to_quat
 from ..core.spinner import (SCHEME_EXACT, SCHEME_RK, SpinnerDynamics, SpinnerParams,
                             sleeping_top_threshold)
-from ..fmi.table import DEFAULT_TOLERANCE, Var
+from ..fmi.table import DEFAULT_TOLERANCE, OutputLayout, Var
 from .refusals import check_j_body, check_usable_inertia
 
 _P = SpinnerParams()
@@ -108,10 +108,14 @@ class SpinnerModel:
     def output_values(self) -> list:
         return self.publish(self.dyn.smooth_outputs(), self.dyn.q.tolist())
 
+    # the table's Real outputs from the core's smooth outputs and the two the model adds
+    _ASSEMBLY = OutputLayout(VARIABLES).assembly(SpinnerDynamics.SMOOTH, ("q", "R_orth_err"))
+    _R = SpinnerDynamics.SMOOTH["R"]
+
     def publish(self, smooth: list, q: list | None = None) -> list:
         """The Real outputs in table order from the core's smooth outputs: q (from R unless
         given) and R_orth_err added."""
-        R = smooth[0:9]
+        R = smooth[self._R]
         if q is None:
             q = rot9_to_quat(R)
-        return R + q + smooth[9:] + [rot9_orthogonality_error(R)]
+        return self._ASSEMBLY.build(smooth, (q, [rot9_orthogonality_error(R)]))
