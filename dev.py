@@ -40,10 +40,10 @@ def ensure_venv() -> None:
 
 def main(argv: list[str]) -> int:
     commands = {
-        "main": [str(ROOT / "scenarios" / "main.py")],
+        "main": ["-m", "scenarios.main"],
         "test": ["-m", "pytest", str(ROOT / "tests")],
         "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
-        "bench": [str(ROOT / "scenarios" / "benchmark.py")],
+        "bench": ["-m", "scenarios.benchmark"],
     }
     if not argv or argv[0] not in commands:
         print(__doc__)

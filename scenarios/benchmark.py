@@ -25,15 +25,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 
-from rigidfmu.core.so3 import quat_to_rot, rotation_angle
-from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period
 from rigidfmu.core.integrators import kepler_flow
-from runner import instantiate, mat, simulate, vec
+from rigidfmu.core.so3 import rotation_angle
+from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period
+from scenarios import harness
+from scenarios.harness import Fmu, mat, simulate, vec
+from scenarios.references import MU, dop853, satellite_rhs, spinner_energy, spinner_rhs
 
 ROOT = Path(__file__).resolve().parents[1]
-MU = 6.674e-11 * 5.972e24
 R0 = 42356e3 * np.array([0.5, 0.5, math.sqrt(0.5)])
 OMEGA0 = np.deg2rad([60.0, 80.0, 100.0])
 
@@ -57,14 +58,11 @@ class Trivial{n}(Fmi2Slave):
 
 def build(dest: Path) -> dict:
     """Our FMUs, plus trivial FMUs with as many Real outputs as each (same native layer as ours)."""
-    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)], check=True,
-                   stdout=subprocess.DEVNULL)
+    harness.build(dest, quiet=True)
     output_counts = sorted({len(real_outputs(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
     script = textwrap.dedent(f"""
-        import sys
         from pathlib import Path
-        sys.path.insert(0, {str(ROOT / 'fmu_src' / 'native')!r})
-        from build_native import compile_wrapper, install_into_fmu
+        from fmu_build import compile_wrapper, install_into_fmu
         from pythonfmu.builder import FmuBuilder
         dest = Path({str(dest)!r})
         so = compile_wrapper(dest / "native")
@@ -87,14 +85,9 @@ def real_outputs(fmu):
 
 def step_cost(fmu, n_steps: int, dt: float = 1e-3, start=None) -> float:
     """µs per doStep + getReal(all Real outputs) through fmpy's low-level API."""
-    md, vrs = real_outputs(fmu)
-    inst = instantiate(extract(str(fmu)), md)
-    inst.setupExperiment(startTime=0.0)
-    inst.enterInitializationMode()
-    by_name = {v.name: v.valueReference for v in md.modelVariables}
-    for name, value in (start or {}).items():
-        inst.setReal([by_name[name]], [float(value)])
-    inst.exitInitializationMode()
+    _, vrs = real_outputs(fmu)
+    f = Fmu(fmu)
+    inst = f.start(f.new(), start)
     t = 0.0
     for _ in range(200):                                    # warm-up
         inst.doStep(t, dt)
@@ -108,6 +101,7 @@ def step_cost(fmu, n_steps: int, dt: float = 1e-3, start=None) -> float:
     elapsed = time.perf_counter() - t0
     inst.terminate()
     inst.freeInstance()
+    f.close()
     return elapsed / n_steps * 1e6
 
 
@@ -135,29 +129,7 @@ def target_coupling(fmus, n_steps, repeats):
     return out
 
 
-# --- reference integrations with scipy ----------------------------------------------------------
-
-def satellite_rhs(J, gravity_gradient):
-    J_inv = np.linalg.inv(J)
-
-    def rhs(t, y):
-        r, v, R, w = y[0:3], y[3:6], y[6:15].reshape(3, 3), y[15:18]
-        rn = np.linalg.norm(r)
-        tau = np.zeros(3)
-        if gravity_gradient:
-            rb = R.T @ r
-            tau = 3 * MU / rn ** 5 * np.cross(rb, J @ rb)
-        Rdot = R @ np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-        return np.concatenate((v, -MU * r / rn ** 3, Rdot.ravel(), J_inv @ (tau - np.cross(w, J @ w))))
-    return rhs
-
-
-def dop853(rhs, y0, t_end, rtol, atol):
-    from scipy.integrate import solve_ivp
-    t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, t_end), y0, method="DOP853", rtol=rtol, atol=atol)
-    return sol.y[:, -1], time.perf_counter() - t0, sol.nfev
-
+# --- against the references (scenarios.references: DOP853) ------------------------------------
 
 def satellite_errors(r, R, t, J, v0):
     r_exact, _ = kepler_flow(R0, v0, MU, t)
@@ -173,22 +145,25 @@ GG_HORIZON = 500.0
 
 
 def gravity_gradient_convergence(T: float) -> float:
-    """Attitude difference after T between the gravity-gradient scheme's step and half of it."""
-    from rigidfmu.core import gravity_gradient
-    from rigidfmu.core.satellite import SatelliteDynamics, SatelliteParams
+    """Attitude difference after T between the gravity-gradient scheme's step and half of it
+    (the scheme itself, core.gravity_gradient, on the Kepler arc of the orbit)."""
+    from rigidfmu.core.attitude import TorqueFreeAxisymmetric
+    from rigidfmu.core.gravity_gradient import STEP_PHASE, GravityGradientAxisymmetric
+    from rigidfmu.core.orbit import KeplerArc
+    from rigidfmu.core.satellite import SatelliteParams, mass_properties
+    p = SatelliteParams(m0=0.1, gravity_gradient=True)
     v0 = np.array([-1.0, 1.0, 0.0]) / math.sqrt(2) * math.sqrt(MU / np.linalg.norm(R0))
-    ends, phase = [], gravity_gradient.STEP_PHASE
-    try:
-        for step_phase in (phase, phase / 2):
-            gravity_gradient.STEP_PHASE = step_phase
-            d = SatelliteDynamics(SatelliteParams(m0=0.1, gravity_gradient=True), 0.0, R0, v0,
-                                  [1.0, 0.0, 0.0, 0.0], OMEGA0)
-            for k in range(1, int(T // 10.0) + 1):
-                d.advance(10.0 * k)
-            d.advance(T)
-            ends.append(quat_to_rot(d.q))
-    finally:
-        gravity_gradient.STEP_PHASE = phase
+    body = TorqueFreeAxisymmetric.from_inertia(mass_properties(p).J, np.eye(3), OMEGA0, 1e-12)
+    arc = KeplerArc(MU, 0.0, R0, v0)
+    ends = []
+    for step_phase in (STEP_PHASE, STEP_PHASE / 2):
+        gg = GravityGradientAxisymmetric(body.I1, body.I3, body.e, MU, arc.positions,
+                                         max(arc.periapsis(), p.R_earth), 0.0, np.eye(3), OMEGA0,
+                                         step_phase=step_phase)
+        for k in range(1, int(T // 10.0) + 1):
+            gg.advance(10.0 * k)
+        gg.advance(T)
+        ends.append(gg.attitude()[0])
     return rotation_angle(ends[0].T @ ends[1])
 
 
@@ -251,22 +226,6 @@ def target_long_horizon(fmus, dop_horizon, repeats, quick=False):
     return out
 
 
-def spinner_rhs(J, mgL):
-    J_inv = np.linalg.inv(J)
-
-    def rhs(t, y):
-        R, w = y[0:9].reshape(3, 3), y[9:12]
-        tau = np.array([mgL * R[2, 1], -mgL * R[2, 0], 0.0])
-        Rdot = R @ np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-        return np.concatenate((Rdot.ravel(), J_inv @ (tau - np.cross(w, J @ w))))
-    return rhs
-
-
-def spinner_energy(y, J, mgL):
-    R, w = y[0:9].reshape(3, 3), y[9:12]
-    return 0.5 * w @ J @ w + mgL * R[2, 2]
-
-
 def target_spinner(fmus, horizon, repeats):
     from rigidfmu.core.spinner import euler_zxz_to_rot
     fmu = fmus["Spinner"]
@@ -309,11 +268,9 @@ def target_memory(fmus, n_steps):
     """RSS growth of this process over n_steps doSteps + getReal after 20,000 warm-up steps."""
     out = {}
     for name in ("Satellite", "Spinner"):
-        md, vrs = real_outputs(fmus[name])
-        inst = instantiate(extract(str(fmus[name])), md)
-        inst.setupExperiment(startTime=0.0)
-        inst.enterInitializationMode()
-        inst.exitInitializationMode()
+        _, vrs = real_outputs(fmus[name])
+        f = Fmu(fmus[name])
+        inst = f.start(f.new())
         t = 0.0
         for _ in range(20000):
             inst.doStep(t, 1e-3)
@@ -327,6 +284,7 @@ def target_memory(fmus, n_steps):
         after = resident_kib()
         inst.terminate()
         inst.freeInstance()
+        f.close()
         growth = after - before
         out[name] = dict(rss_before_kib=before, rss_after_kib=after, steps=n_steps, growth_kib=growth,
                          target_kib=1024, passed=growth < 1024)
@@ -342,9 +300,9 @@ def target_growth(fmus, base_horizon):
                                   ("Spinner", {"omega0": 4 * math.pi}, 0.1, 10 * base_horizon)):
         horizons = [base, 10 * base, 100 * base]
 
-        def wall(h):
+        def wall(h, fmu=fmus[name], dt=dt, start=start):
             t0 = time.perf_counter()
-            simulate(fmus[name], h, dt, start=start)
+            simulate(fmu, h, dt, start=start)
             return time.perf_counter() - t0
 
         # the fixed cost of a run (extract, instantiate, initialise: ~30 ms) is not growth:
@@ -399,7 +357,7 @@ def main(argv=None) -> int:
             results["growth"] = target_growth(fmus, 1.0 if q else 10.0)
         if "sweep" in wanted:
             try:
-                import sweep
+                from scenarios import sweep
                 print("6. sweep speed-up ...", flush=True)
                 r = results["sweep"] = sweep.measure_speedup(fmus["Spinner"], n_runs=8 if q else 32)
                 r.update(target=1.7, passed=r["speedup"] >= 1.7)    # issue 8: 2 workers vs 1

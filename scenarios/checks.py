@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-import analysis
+from scenarios import analysis
 from rigidfmu.core.so3 import expm_so3, rotation_angle
 from rigidfmu.core.theory import (AxisymmetricFreeBody, LagrangeTop, kepler_period, radial_fall_time,
                                   semi_major_axis)
-from runner import Log, mat, simulate, vec
+from scenarios.harness import Log, mat, simulate, vec
 
 ROOT = Path(__file__).resolve().parents[1]
 MU, R_EARTH = 6.674e-11 * 5.972e24, 6356e3

@@ -42,9 +42,10 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 
+from scenarios import harness
+from scenarios.harness import Slave
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import runner  # noqa: E402  (scenarios/runner.py: the process-lived fmpy logger)
 
 SATELLITE_START = {"m0": 0.1}       # the assignment's case 2; omega0 = deg2rad(60, 80, 100) by default
 STEP = 0.1                          # communication step, s
@@ -60,52 +61,6 @@ FIELDS = ["time", *OMEGA, "omega_norm", *TAU, "T_rot", "saturated"]
 
 class CosimError(RuntimeError):
     """An FMI call failed; the message carries the FMU's log."""
-
-
-class Slave:
-    """One extracted FMU, instantiated for co-simulation, addressed by variable names."""
-
-    def __init__(self, fmu, name: str, log: runner.Log):
-        self.fmu = runner.require(fmu)
-        self.name = name
-        self.log = log
-        self.md = read_model_description(str(self.fmu))
-        self.vars = {v.name: v for v in self.md.modelVariables}
-        self.unzipdir = extract(str(self.fmu))
-        self.inst = None
-        self.inst = runner.instantiate(self.unzipdir, self.md, name=name)
-
-    def vrs(self, names):
-        return [self.vars[n].valueReference for n in names]
-
-    def set_start(self, values: dict):
-        """Start values of parameters (before fmi2EnterInitializationMode), by their type."""
-        for name, value in values.items():
-            v = self.vars[name]
-            if v.type == "Real":
-                self.inst.setReal([v.valueReference], [float(value)])
-            elif v.type == "Integer":
-                self.inst.setInteger([v.valueReference], [int(value)])
-            elif v.type == "Boolean":
-                self.inst.setBoolean([v.valueReference], [bool(value)])
-            else:
-                raise TypeError(f"{self.name}.{name}: type {v.type} is not supported")
-
-    def get(self, names) -> np.ndarray:
-        return np.array(self.inst.getReal(self.vrs(names)))
-
-    def set(self, names, values):
-        self.inst.setReal(self.vrs(names), [float(x) for x in values])
-
-    def close(self):
-        if self.inst is not None:
-            try:
-                self.inst.terminate()
-            except FMICallException:
-                pass
-            self.inst.freeInstance()
-            self.inst = None
-        shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
 def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float = STOP_TIME,
@@ -135,8 +90,7 @@ def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float
     if abs(n_steps * step - stop_time) > 1e-9 * max(1.0, stop_time):
         raise ValueError(f"stop_time = {stop_time} s is not a multiple of step = {step} s")
     start = {**SATELLITE_START, **(satellite_start or {})}
-    log = runner.Log()
-    runner._listening.append(log)   # route both FMUs' messages into this run's log
+    log = harness.Log()
     sat = ctrl = None
     rows = []
     try:
@@ -197,7 +151,6 @@ def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float
     except FMICallException as exc:
         raise CosimError(f"{exc}; FMU log:\n{log.text()}") from exc
     finally:
-        runner._listening.remove(log)
         for s in (ctrl, sat):
             if s is not None:
                 s.close()
@@ -284,7 +237,7 @@ def build_container_fmu(satellite_fmu, detumbler_fmu, filename, step: float = ST
     start = {**SATELLITE_START, **(satellite_start or {})}
     comps = {}
     for key, fmu in (("satellite", satellite_fmu), ("detumbler", detumbler_fmu)):
-        fmu = runner.require(fmu)
+        fmu = harness.require(fmu)
         md = read_model_description(str(fmu))
         comps[key] = (Component(name=key, filename=fmu, modelDescription=md),
                       {v.name: v for v in md.modelVariables})
@@ -360,19 +313,11 @@ def build_container_fmu(satellite_fmu, detumbler_fmu, filename, step: float = ST
 
 def run_container(container_fmu, step: float = STEP, stop_time: float = STOP_TIME) -> np.ndarray:
     """Simulate the container FMU with fmpy; columns renamed to run_cosim's field names."""
-    res = runner.simulate(container_fmu, stop_time, step,
+    res = harness.simulate(container_fmu, stop_time, step,
                           outputs=[f"satellite.{n}" for n in (*OMEGA, "T_rot")] +
                                   [f"detumbler.{n}" for n in TAU])
     names = ["time"] + [n.split(".", 1)[1] for n in res.dtype.names[1:]]
     return np.array(res.tolist(), dtype=[(n, np.float64) for n in names])
-
-
-def build(dest: Path) -> Path:
-    import subprocess
-    # a separate process: the builder imports the model modules (see fmu_build's docstring)
-    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest),
-                    "Satellite", "Detumbler"], check=True)
-    return dest
 
 
 def main(argv=None) -> int:
@@ -385,7 +330,7 @@ def main(argv=None) -> int:
     parser.add_argument("--stop", type=float, default=STOP_TIME, help="stop time, s")
     parser.add_argument("--ordering", choices=ORDERINGS, default="gauss-seidel")
     args = parser.parse_args(argv)
-    fmus = args.fmus or build(ROOT / "build")
+    fmus = args.fmus or harness.build(ROOT / "build", ("Satellite", "Detumbler"))
     wall = _time.perf_counter()
     res = run_cosim(fmus / "Satellite.fmu", fmus / "Detumbler.fmu", step=args.step,
                     stop_time=args.stop, ordering=args.ordering)

@@ -7,26 +7,17 @@ versions (the test suite uses it).
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-import report
-import satellite_compare
-import spinner_study
+from scenarios import harness, report, satellite_compare, spinner_study
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def build(dest: Path) -> Path:
-    # a separate process: the builder imports the model modules (see fmu_build's docstring)
-    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)], check=True)
-    return dest
-
-
 def animate_all(sat, sp, out_dir: Path, frames: int, show: bool, progress) -> dict:
-    import animate  # matplotlib animation machinery: only loaded when animations are wanted
+    from scenarios import animate  # matplotlib animation machinery: only loaded when animations are wanted
 
     n = 1 + len(sp["runs"])
     progress(f"animation [1/{n}]: satellite, {frames} frames ...")
@@ -72,7 +63,7 @@ def run(argv=None) -> dict:
 
     if not args.no_build:
         progress("building the FMUs ...")
-        build(args.build_dir)
+        harness.build(args.build_dir)
     sat = satellite_compare.run(args.build_dir, args.out, args.m0, args.corner, args.duration,
                                 orbit_samples=100 if args.quick else 400, progress=progress)
     sp = spinner_study.run(args.build_dir, args.out, args.spins, duration=args.spinner_duration,

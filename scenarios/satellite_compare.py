@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 from fmpy import read_model_description
 
-import analysis
-import plots
+from scenarios import analysis, plots
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period, semi_major_axis
-from runner import mat, require, simulate, vec
+from scenarios.harness import mat, require, simulate, vec
 
 ROOT = Path(__file__).resolve().parents[1]
 

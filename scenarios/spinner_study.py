@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-import analysis
-import plots
+from scenarios import analysis, plots
 from rigidfmu.core.theory import LagrangeTop
-from runner import mat, require, simulate, vec
-from satellite_compare import start_value
+from scenarios.harness import mat, require, simulate, vec
+from scenarios.satellite_compare import start_value
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SPINS = (math.pi, 2 * math.pi, 4 * math.pi, 6 * math.pi)

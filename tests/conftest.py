@@ -1,26 +1,18 @@
 """Shared fixtures: the FMUs are built once per test session from the current sources."""
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scenarios"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scenarios import harness
 
 
 @pytest.fixture(scope="session")
 def build_dir(tmp_path_factory) -> Path:
-    # build in a separate process: pythonfmu's builder imports the model modules, and a
-    # process that has imported them would keep running those copies; a private folder,
-    # so the suite always tests the current sources and never races another build
-    dest = tmp_path_factory.mktemp("build")
-    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)],
-                   check=True)
-    return dest
+    # a private folder, so the suite always tests the current sources and never races another
+    # build (harness.build runs the builder in a separate process)
+    return harness.build(tmp_path_factory.mktemp("build"))
 
 
 @pytest.fixture(scope="session")
@@ -33,14 +25,16 @@ def spinner_fmu(build_dir) -> Path:
     return build_dir / "Spinner.fmu"
 
 
-# one low-level instance of each FMU per test module (tests/test_fmu_state.py's Fmu driver)
+# one extracted FMU of each for low-level runs, per test module
 @pytest.fixture(scope="module")
 def sat(satellite_fmu):
-    from test_fmu_state import Fmu
-    return Fmu(satellite_fmu)
+    fmu = harness.Fmu(satellite_fmu)
+    yield fmu
+    fmu.close()
 
 
 @pytest.fixture(scope="module")
 def spin(spinner_fmu):
-    from test_fmu_state import Fmu
-    return Fmu(spinner_fmu)
+    fmu = harness.Fmu(spinner_fmu)
+    yield fmu
+    fmu.close()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-import animate as A
+from scenarios import animate as A
 from fmu_run import mat, simulate, vec
 
 SAT_OUT = ([f"R[{i},{j}]" for i in (1, 2, 3) for j in (1, 2, 3)]

@@ -114,12 +114,16 @@ def _extract(fmu: Path, dest: Path, binary: Path | None = None) -> Path:
 @pytest.fixture(scope="module")
 def host(tmp_path_factory, satellite_fmu, spinner_fmu):
     """The compiled C host, its environment and both FMUs extracted (ours and stock)."""
-    import pythonfmu
+    from importlib.metadata import distribution
+
     from fmpy import read_model_description
 
     tmp = tmp_path_factory.mktemp("c host")  # a space: resourceLocation must be percent-encoded
     exe = host_env.compile_c_host(tmp)
-    stock = Path(pythonfmu.__file__).parents[1] / STOCK_SO
+    # the installed package's file, found by its metadata: `import pythonfmu` here may find the
+    # copy an FMU bundles (which lacks the binaries), because instantiating an FMU in this process
+    # puts its resources folder first on sys.path
+    stock = Path(distribution("pythonfmu").locate_file(STOCK_SO))
     fmus = {}
     for fmu in (satellite_fmu, spinner_fmu):
         md = read_model_description(fmu)

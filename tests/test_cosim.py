@@ -16,8 +16,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-import cosim
 from fmu_run import refused
+from scenarios import cosim, harness
 from rigidfmu.core import control
 
 K, TAU_MAX = 5e-3, 1e-3
@@ -77,8 +77,8 @@ def test_control_law_core():
 def test_detumbler_direct_feedthrough_and_law(detumbler_fmu):
     """fmi2SetReal(omega) then fmi2GetReal(tau) gives the law's torque, in Initialization Mode,
     after it without a step, and after a step (stateless: the same value)."""
-    log = cosim.runner.Log()
-    ctrl = cosim.Slave(detumbler_fmu, "detumbler", log)
+    log = harness.Log()
+    ctrl = harness.Slave(detumbler_fmu, "detumbler", log)
     rng = np.random.default_rng(5)
     try:
         ctrl.set_start({"K": 2 * K, "omega_ref[3]": 0.05})
@@ -202,7 +202,7 @@ def test_scenario_writes_csv_and_png(satellite_fmu, tmp_path):
 def test_satellite_reports_omega0_in_initialization_mode(satellite_fmu):
     # FMI 2.0 lets a master read the InitialUnknowns in Initialization Mode (fmpy's container
     # FMU does, to exchange values before the first step)
-    sat = cosim.Slave(satellite_fmu, "satellite", cosim.runner.Log())
+    sat = harness.Slave(satellite_fmu, "satellite", harness.Log())
     try:
         sat.inst.setupExperiment(startTime=0.0)
         sat.inst.enterInitializationMode()

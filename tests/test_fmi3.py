@@ -23,7 +23,8 @@ from fmpy.validation import validate_fmu
 
 from fmu_build import model_class
 from fmu_run import Log, recorded, refused, simulate
-from runner import instantiate
+from scenarios import harness
+from scenarios.harness import instantiate
 
 ROOT = Path(__file__).resolve().parents[1]
 FMI3_ERROR, FMI3_FATAL = 3, 4
@@ -37,10 +38,7 @@ RUNS = {
 @pytest.fixture(scope="module")
 def fmi3_dir(tmp_path_factory) -> Path:
     # a separate process, as for the FMI 2.0 FMUs (conftest.build_dir)
-    dest = tmp_path_factory.mktemp("build_fmi3")
-    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--fmi3",
-                    "--dest", str(dest)], check=True)
-    return dest / "fmi3"
+    return harness.build(tmp_path_factory.mktemp("build_fmi3"), fmi3=True)
 
 
 @pytest.fixture
@@ -278,12 +276,8 @@ def test_both_fmi_versions_discard_a_too_long_step_the_same_way(fmi3_dir, spin):
     """The step budget is the shared lifecycle's: a communication step that needs more internal
     steps than one doStep may take is discarded before any work, with the same estimate and the
     same longest acceptable step in FMI 2.0 and 3.0; a shorter step then continues both alike."""
-    import runner
-
     start, dt, huge = {"integrator": 1, "omega0": 20.0, "theta0": 1.2}, 0.1, 1e6
-    log2 = Log()
-    runner._listening.append(log2)
-    try:
+    with harness.listening() as log2:
         inst2 = spin.start(spin.new("budget"), start)
         inst2.doStep(0.0, dt)
         saved = inst2.getFMUstate()
@@ -295,8 +289,6 @@ def test_both_fmi_versions_discard_a_too_long_step_the_same_way(fmi3_dir, spin):
         omega2 = [spin.get(inst2, f"omega[{i}]") for i in (1, 2, 3)]
         inst2.freeFMUstate(saved)
         inst2.freeInstance()
-    finally:
-        runner._listening.remove(log2)
 
     fmu3 = fmi3_dir / "Spinner.fmu"
     md = read_model_description(str(fmu3))

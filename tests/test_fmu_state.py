@@ -7,101 +7,21 @@ is bit-for-bit: a restored FMU must continue exactly as the original did.
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import fmi2LastSuccessfulTime
 
-import runner
-from runner import Log
+from fmu_run import start_vector as vec
+from scenarios.harness import listening, status_of, steps
 
-ROOT = Path(__file__).resolve().parents[1]
 MU = 6.674e-11 * 5.972e24
-
-
-class Fmu:
-    """An extracted FMU with its variables by name, for low-level runs."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-        self.md = read_model_description(str(path))
-        self.dir = extract(str(path))
-        self.var = {v.name: v for v in self.md.modelVariables}
-        self.real_out = [v.valueReference for v in self.md.modelVariables
-                         if v.causality in ("output", "calculatedParameter") and v.type == "Real"]
-        self.bool_out = [v.valueReference for v in self.md.modelVariables
-                         if v.causality == "output" and v.type == "Boolean"]
-
-    def new(self, name="instance"):
-        return runner.instantiate(self.dir, self.md, name)
-
-    def set(self, inst, values: dict):
-        for name, value in values.items():
-            v = self.var[name]
-            getattr(inst, f"set{v.type}")([v.valueReference], [value])
-
-    def get(self, inst, name):
-        v = self.var[name]
-        return getattr(inst, f"get{v.type}")([v.valueReference])[0]
-
-    def start(self, inst, values=None, t0=0.0):
-        inst.setupExperiment(startTime=t0)
-        inst.enterInitializationMode()
-        self.set(inst, values or {})
-        inst.exitInitializationMode()
-        return inst
-
-    def snapshot(self, inst) -> bytes:
-        """Every output and calculated parameter and the FMU's clock, as raw bytes."""
-        reals = inst.getReal(self.real_out) + [inst.getRealStatus(fmi2LastSuccessfulTime)]
-        bools = inst.getBoolean(self.bool_out) if self.bool_out else []
-        return np.array(reals, dtype=np.float64).tobytes() + bytes(int(b) for b in bools)
-
-
-@contextlib.contextmanager
-def listening():
-    """Collect the log of the FMUs for the duration (see scenarios/runner.py)."""
-    log = Log()
-    runner._listening.append(log)
-    try:
-        yield log
-    finally:
-        runner._listening.remove(log)
-
-
-def status_of(call, *args):
-    try:
-        call(*args)
-        return 0
-    except FMICallException as exc:
-        return exc.status
-
-
-def steps(fmu, inst, k0, n, dt, inputs=None):
-    """n communication steps from step index k0 (t = k dt); inputs(k) -> values set before step k."""
-    out = []
-    for k in range(k0, k0 + n):
-        if inputs is not None:
-            fmu.set(inst, inputs(k))
-        inst.doStep(k * dt, dt)
-        out.append(fmu.snapshot(inst))
-    return out
-
-
-
-
-def vec(name, values):
-    return {f"{name}[{i + 1}]": float(x) for i, x in enumerate(values)}
 
 
 LEO = {**vec("r0", [7000e3, 0.0, 0.0]), **vec("v0", [0.0, math.sqrt(MU / 7000e3), 0.0])}
@@ -196,16 +116,14 @@ def test_serialized_state_continues_identically_in_a_fresh_instance(request, whi
 
 PROCESS_SCRIPT = textwrap.dedent('''
     import hashlib, sys
-    sys.path.insert(0, sys.argv[3])
-    sys.path.insert(0, sys.argv[4])
-    from test_fmu_state import Fmu, listening, steps
+    from scenarios.harness import Fmu, listening, steps
     fmu = Fmu(sys.argv[1])
     blob = open(sys.argv[2], "rb").read()
     with listening():
         inst = fmu.new("other process")
         state = inst.deSerializeFMUstate(blob)
         inst.setFMUstate(state)
-        out = steps(fmu, inst, int(sys.argv[5]), int(sys.argv[6]), float(sys.argv[7]))
+        out = steps(fmu, inst, int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]))
         inst.terminate()
         inst.freeInstance()
     print(hashlib.sha256(b"".join(out)).hexdigest())
@@ -228,7 +146,7 @@ def test_serialized_state_continues_identically_in_another_process(request, tmp_
     script = tmp_path / "continue.py"
     script.write_text(PROCESS_SCRIPT)
     proc = subprocess.run([sys.executable, str(script), str(fmu.path), str(tmp_path / "state.bin"),
-                           str(Path(__file__).parent), str(ROOT / "scenarios"), "3", "5", str(dt)],
+                           "3", "5", str(dt)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split()[-1] == here

@@ -39,11 +39,10 @@ from hypothesis import strategies as st
 
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody
-from test_fmu_state import Fmu, listening, status_of, steps, vec
+from fmu_run import start_vector as vec
+from scenarios.harness import Fmu, listening, status_of, steps
 
 ROOT = Path(__file__).resolve().parents[1]
-TESTS = Path(__file__).resolve().parent
-SCENARIOS = ROOT / "scenarios"
 G, M_EARTH, R_EARTH = 6.674e-11, 5.972e24, 6356e3
 MU = G * M_EARTH
 NAN, INF = float("nan"), float("inf")
@@ -379,11 +378,10 @@ def test_spinner_extreme_parameter_values_are_accurate_or_refused(spin, case, ge
 
 BATTERY = textwrap.dedent('''
     import json, math, sys, time
-    sys.path[:0] = [sys.argv[2], sys.argv[3]]
-    from test_fmu_state import Fmu, listening, status_of, steps
+    from scenarios.harness import Fmu, listening, status_of, steps
     fmu = Fmu(sys.argv[1])
-    which = sys.argv[4]
-    cfg = json.loads(sys.argv[5])
+    which = sys.argv[2]
+    cfg = json.loads(sys.argv[3])
     out = {}
     with listening() as log:
         def rec(key, call, *args):
@@ -505,7 +503,7 @@ def battery(request, satellite_fmu, spinner_fmu, tmp_path_factory):
     script = tmp_path_factory.mktemp("battery") / "battery.py"
     script.write_text(BATTERY)
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, str(script), str(fmu), str(TESTS), str(SCENARIOS), which,
+    proc = subprocess.run([sys.executable, str(script), str(fmu), which,
                            json.dumps(BATTERY_CFG[which])], capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     out = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -592,13 +590,12 @@ def test_tiny_and_huge_communication_steps(battery):
 
 FREE_TWICE = textwrap.dedent('''
     import sys
-    sys.path[:0] = [sys.argv[2], sys.argv[3]]
-    from test_fmu_state import Fmu, listening
+    from scenarios.harness import Fmu, listening
     fmu = Fmu(sys.argv[1])
     with listening():
         s = fmu.start(fmu.new("twice"))
         s.doStep(0.0, 0.1)
-        if sys.argv[4] == "fmi2FreeInstance":
+        if sys.argv[2] == "fmi2FreeInstance":
             s.fmi2FreeInstance(s.component)           # the FMI call itself, twice
             s.fmi2FreeInstance(s.component)
             t = fmu.start(fmu.new("after"))           # the library is still fine
@@ -619,8 +616,7 @@ def test_free_instance_twice(satellite_fmu, tmp_path, how):
     the library loaded segfaults inside fmpy: its second call jumps into the unloaded library.)"""
     script = tmp_path / "free_twice.py"
     script.write_text(FREE_TWICE)
-    proc = subprocess.run([sys.executable, str(script), str(satellite_fmu), str(TESTS), str(SCENARIOS),
-                           how], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, str(script), str(satellite_fmu), how], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "survived" in proc.stdout, (proc.returncode, proc.stderr[-2000:])
 
 
@@ -886,9 +882,8 @@ def test_instances_with_different_parameters_are_independent(sat, spin):
 
 MEMORY = textwrap.dedent('''
     import gc, json, sys
-    sys.path[:0] = [sys.argv[2], sys.argv[3]]
-    from test_fmu_state import Fmu, listening
-    fmus = [Fmu(p) for p in sys.argv[4:]]
+    from scenarios.harness import Fmu, listening
+    fmus = [Fmu(p) for p in sys.argv[2:]]
 
     def rss_kb():
         with open("/proc/self/status") as f:
@@ -920,7 +915,7 @@ MEMORY = textwrap.dedent('''
 def test_instantiate_and_free_1000_times_without_growing(satellite_fmu, spinner_fmu, tmp_path):
     script = tmp_path / "memory.py"
     script.write_text(MEMORY)
-    proc = subprocess.run([sys.executable, str(script), "200", str(TESTS), str(SCENARIOS),
+    proc = subprocess.run([sys.executable, str(script), "200",
                            str(satellite_fmu), str(spinner_fmu)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -932,16 +927,15 @@ def test_instantiate_and_free_1000_times_without_growing(satellite_fmu, spinner_
 
 DETERMINISM = textwrap.dedent('''
     import hashlib, sys
-    sys.path[:0] = [sys.argv[1], sys.argv[2]]
-    from test_fmu_state import Fmu, listening, steps
+    from scenarios.harness import Fmu, listening, steps
     h = hashlib.sha256()
     with listening():
-        for path, start, dt in [(sys.argv[3], {"m0": 0.1, "gravity_gradient": True, "r0[1]": 7e6,
+        for path, start, dt in [(sys.argv[1], {"m0": 0.1, "gravity_gradient": True, "r0[1]": 7e6,
                                                "r0[2]": 0.0, "r0[3]": 0.0, "v0[1]": 0.0,
                                                "v0[2]": 7546.0, "v0[3]": 0.0}, 0.5),
-                                (sys.argv[3], {"integrator": 1, "F_ext[1]": 1e-3}, 0.5),
-                                (sys.argv[4], {"integrator": 1, "omega0": 15.0}, 0.1),
-                                (sys.argv[4], {"omega0": 15.0, "thetadot0": 0.2}, 0.1)]:
+                                (sys.argv[1], {"integrator": 1, "F_ext[1]": 1e-3}, 0.5),
+                                (sys.argv[2], {"integrator": 1, "omega0": 15.0}, 0.1),
+                                (sys.argv[2], {"omega0": 15.0, "thetadot0": 0.2}, 0.1)]:
             fmu = Fmu(path)
             inst = fmu.start(fmu.new(), start)
             for snap in steps(fmu, inst, 0, 6, dt):
@@ -955,7 +949,7 @@ def test_same_inputs_give_bit_identical_outputs_run_after_run_and_process_after_
         satellite_fmu, spinner_fmu, tmp_path):
     script = tmp_path / "determinism.py"
     script.write_text(DETERMINISM)
-    args = [sys.executable, str(script), str(TESTS), str(SCENARIOS), str(satellite_fmu), str(spinner_fmu)]
+    args = [sys.executable, str(script), str(satellite_fmu), str(spinner_fmu)]
     digests = []
     for seed in ("0", "1", "12345"):                  # also with another str-hash seed
         proc = subprocess.run(args, capture_output=True, text=True, timeout=120,
@@ -969,7 +963,7 @@ def test_same_inputs_give_bit_identical_outputs_run_after_run_and_process_after_
         ns = {}
         code = DETERMINISM.replace("print(h.hexdigest())", "RESULT = h.hexdigest()")
         saved = sys.argv
-        sys.argv = ["determinism", str(TESTS), str(SCENARIOS), str(satellite_fmu), str(spinner_fmu)]
+        sys.argv = ["determinism", str(satellite_fmu), str(spinner_fmu)]
         try:
             exec(compile(code, "determinism", "exec"), ns)
         finally:

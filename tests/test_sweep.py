@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import sweep
+from scenarios import sweep
 
 # short runs at a loose tolerance: the file must stay well under 90 s on two busy cores
 SPIN = dict(stop_time=4.0, output_interval=0.02, tolerance=1e-6)

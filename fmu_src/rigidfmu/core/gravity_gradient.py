@@ -65,11 +65,12 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _EPS[_i, _j, _k], _EPS[_i, _k, _j] = 1.0, -1.0
 
 
-def max_step(I1, I3, mu, r_min, L_norm) -> float:
-    """The longest step: STEP_PHASE of precession at |L| / I1, and a turn of at most STEP_THETA
-    by the torque, tau_max h^2 / (2 I1) with tau_max = 3 mu |I3 - I1| / (2 r_min^3)."""
+def max_step(I1, I3, mu, r_min, L_norm, step_phase=None) -> float:
+    """The longest step: STEP_PHASE (or ``step_phase``) of precession at |L| / I1, and a turn of
+    at most STEP_THETA by the torque, tau_max h^2 / (2 I1) with tau_max = 3 mu |I3 - I1| / (2 r_min^3)."""
     rate = L_norm / I1
-    h_phase = STEP_PHASE / rate if rate > 0.0 else math.inf
+    phase = STEP_PHASE if step_phase is None else step_phase
+    h_phase = phase / rate if rate > 0.0 else math.inf
     tau_max = 1.5 * mu * abs(I3 - I1) / r_min ** 3
     h_torque = math.sqrt(2.0 * I1 * STEP_THETA / tau_max) if tau_max > 0.0 else math.inf
     return min(h_phase, h_torque)
@@ -84,9 +85,10 @@ def steps_for(span: float, h_max: float) -> float:
 class GravityGradientAxisymmetric:
     """The attitude of an axisymmetric body (moments I1, I1, I3 about the body axis e) under
     the gravity gradient of a point mass mu along the orbit ``positions(times) -> (n, 3)``,
-    from attitude R0 and body rate omega0 at t0."""
+    from attitude R0 and body rate omega0 at t0. ``step_phase``: the radians of precession per
+    step (None: the module's STEP_PHASE; the benchmark halves it to measure convergence)."""
 
-    def __init__(self, I1, I3, e, mu, positions, r_min, t0, R0, omega0):
+    def __init__(self, I1, I3, e, mu, positions, r_min, t0, R0, omega0, step_phase=None):
         self.I1, self.I3 = float(I1), float(I3)
         self.e = np.asarray(e, dtype=float)
         self.mu = float(mu)
@@ -95,6 +97,7 @@ class GravityGradientAxisymmetric:
         self.t0 = float(t0)
         self.R0 = np.asarray(R0, dtype=float)
         self.omega0 = np.asarray(omega0, dtype=float)
+        self.step_phase = None if step_phase is None else float(step_phase)
         self.c = float(self.e @ self.omega0) * (1.0 - self.I3 / self.I1)
         self._k = 3.0 * self.mu * (self.I3 - self.I1)
         self._s0 = self.R0 @ self.e
@@ -105,7 +108,8 @@ class GravityGradientAxisymmetric:
         self.qU = np.array([1.0, 0.0, 0.0, 0.0])
 
     def max_step(self) -> float:
-        return max_step(self.I1, self.I3, self.mu, self.r_min, float(np.linalg.norm(self.L)))
+        return max_step(self.I1, self.I3, self.mu, self.r_min, float(np.linalg.norm(self.L)),
+                        self.step_phase)
 
     def steps_estimate(self, t_end: float) -> float:
         """The number of steps advance(t_end) takes."""
@@ -173,11 +177,11 @@ class GravityGradientAxisymmetric:
         return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "mu": self.mu,
                 "r_min": self.r_min, "t0": self.t0,
                 "R0": self.R0.tolist(), "omega0": self.omega0.tolist(), "t": self.t,
-                "L": self.L.tolist(), "qU": self.qU.tolist()}
+                "L": self.L.tolist(), "qU": self.qU.tolist(), "step_phase": self.step_phase}
 
     @classmethod
     def from_state(cls, s: dict, positions) -> "GravityGradientAxisymmetric":
         g = cls(s["I1"], s["I3"], s["e"], s["mu"], positions, s["r_min"], s["t0"], s["R0"],
-                s["omega0"])
+                s["omega0"], s["step_phase"])
         g.t, g.L, g.qU = float(s["t"]), np.array(s["L"], dtype=float), np.array(s["qU"], dtype=float)
         return g
