@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """One entry point for a fresh machine that has only python3.
 
-    python3 dev.py main    build the FMUs, run the scenarios, write results/report.md
-    python3 dev.py test    build the FMUs and run the whole test suite
-    python3 dev.py build   only build the FMUs into build/
-    python3 dev.py bench   the speed and accuracy benchmark (results/benchmark.json)
+    python3 dev.py main           build the FMUs, run the scenarios, write results/report.md
+    python3 dev.py test           the linter (ruff), the type check (mypy), then the whole test
+                                  suite, which builds the FMUs (what CI runs)
+    python3 dev.py test --quick   the linter, the type check and the tests that need no FMU
+    python3 dev.py build          only build the FMUs into build/
+    python3 dev.py bench          the speed and accuracy benchmark (results/benchmark.json)
 
 Each command creates the virtual environment ``.venv`` on first use and
 installs the project into it (again whenever pyproject.toml changes).
@@ -49,7 +51,25 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 2
     ensure_venv()
-    return subprocess.run([str(PYTHON), *commands[argv[0]], *argv[1:]], cwd=ROOT).returncode
+    command, rest = argv[0], argv[1:]
+    if command == "test":
+        return test(rest)
+    return subprocess.run([str(PYTHON), *commands[command], *rest], cwd=ROOT).returncode
+
+
+def test(args: list[str]) -> int:
+    """ruff and mypy (configured in pyproject.toml), then pytest; every step runs, and the
+    result fails if any of them does."""
+    quick = "--quick" in args
+    args = [a for a in args if a != "--quick"]
+    steps = [["-m", "ruff", "check", str(ROOT)],
+             ["-m", "mypy", "--config-file", str(ROOT / "pyproject.toml")],
+             ["-m", "pytest", str(ROOT / "tests"), *(["-m", "not fmu and not slow"] if quick else []), *args]]
+    codes = []
+    for step in steps:
+        print(f"$ python {' '.join(step[1:])}", flush=True)
+        codes.append(subprocess.run([str(PYTHON), *step], cwd=ROOT).returncode)
+    return next((c for c in codes if c), 0)
 
 
 if __name__ == "__main__":

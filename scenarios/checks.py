@@ -41,7 +41,8 @@ def satellite(fmu, show):
         show(f"m0 = 0.1, integrator {integrator}, 20 s: max attitude error [rad]",
              max(rotation_angle(Ri.T @ body.R(ti)) for ti, Ri in zip(t, mat(res, "R"))))
         show(f"m0 = 0.1, integrator {integrator}, 20 s: T_rot drift (relative)", analysis.relative_drift(res["T_rot"]))
-        show(f"m0 = 0.1, integrator {integrator}, 20 s: L_spin drift (relative)", analysis.relative_drift(vec(res, "L_spin")))
+        show(f"m0 = 0.1, integrator {integrator}, 20 s: L_spin drift (relative)",
+             analysis.relative_drift(vec(res, "L_spin")))
         show(f"m0 = 0.1, integrator {integrator}, 20 s: max R_orth_err", np.max(res["R_orth_err"]))
     T = kepler_period(np.linalg.norm(R0), MU)
     res = simulate(fmu, T, T / 200)

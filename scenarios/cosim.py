@@ -32,14 +32,13 @@ of a row is the torque held from that row's time to the next one.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import time as _time
 import zipfile
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from scenarios import harness

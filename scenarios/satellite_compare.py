@@ -15,7 +15,6 @@ import numpy as np
 from fmpy import read_model_description
 
 from scenarios import analysis, plots
-from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period, semi_major_axis
 from scenarios.harness import mat, require, simulate, vec
 

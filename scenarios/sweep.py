@@ -369,8 +369,9 @@ def main(argv=None) -> int:
         return 0
     if args.cmd == "plot":
         import pandas as pd
-        read = lambda f: None if f is None else (pd.read_parquet(f) if f.suffix == ".parquet"
-                                                 else pd.read_csv(f))
+
+        def read(f):
+            return None if f is None else (pd.read_parquet(f) if f.suffix == ".parquet" else pd.read_csv(f))
         print(f"wrote {sweep_plots.plot_studies(read(args.spinner), read(args.satellite), args.out)}")
         return 0
     if args.cmd == "benchmark":

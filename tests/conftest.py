@@ -1,4 +1,9 @@
-"""Shared fixtures: the FMUs are built once per test session from the current sources."""
+"""Shared fixtures: the FMUs are built once per test session from the current sources.
+
+Every test that needs built FMUs gets the marker ``fmu`` (from its fixtures, here, or by hand
+where a test builds its own): ``python3 dev.py test --quick`` runs the others (``-m "not fmu"``),
+the physics core and the tables in seconds; CI runs everything.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,6 +11,15 @@ from pathlib import Path
 import pytest
 
 from scenarios import harness
+
+# fixtures that build FMUs: a test that uses one, directly or through another fixture, needs them
+BUILDING_FIXTURES = {"build_dir", "fmi3_dir", "nw_dir"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if BUILDING_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.fmu)
 
 
 @pytest.fixture(scope="session")

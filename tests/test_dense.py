@@ -246,6 +246,7 @@ SCRIPTED = [("step", 1e-3, 60), ("torque", 1.0, 1), ("step", 1e-3, 60), ("torque
             ("step", 2e-3, 60)]
 
 
+@pytest.mark.slow                  # ~2 minutes of the Python classes, no FMU
 @settings(derandomize=True, deadline=None, database=None, max_examples=40,
           suppress_health_check=[HealthCheck.too_slow])
 @given(model=st.sampled_from(["Satellite", "Spinner"]), actions=st.lists(ACTIONS, max_size=12))

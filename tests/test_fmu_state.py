@@ -68,6 +68,7 @@ def _cases():
 CASES = list(_cases())
 
 
+@pytest.mark.fmu                   # the FMU fixture comes by name (getfixturevalue)
 @pytest.mark.parametrize("which, start, inputs, dt", CASES)
 def test_restore_continues_bit_identically(request, which, start, inputs, dt):
     fmu = request.getfixturevalue(which)
@@ -90,6 +91,7 @@ def test_restore_continues_bit_identically(request, which, start, inputs, dt):
     assert again == first and third == first
 
 
+@pytest.mark.fmu
 @pytest.mark.parametrize("which, start, inputs, dt", CASES)
 def test_serialized_state_continues_identically_in_a_fresh_instance(request, which, start, inputs, dt):
     fmu = request.getfixturevalue(which)
@@ -130,6 +132,7 @@ PROCESS_SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.fmu
 @pytest.mark.parametrize("which, start, dt", [
     ("sat", SATELLITE_CASES["Lie-group RK with gravity gradient"][0], 0.5),
     ("spin", SPINNER_CASES["fast top with initial rates"][0], 0.05)])

@@ -20,7 +20,6 @@ Documented behaviour (see also the README):
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -40,7 +39,7 @@ from hypothesis import strategies as st
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody
 from fmu_run import start_vector as vec
-from scenarios.harness import Fmu, listening, status_of, steps
+from scenarios.harness import listening, status_of, steps
 
 ROOT = Path(__file__).resolve().parents[1]
 G, M_EARTH, R_EARTH = 6.674e-11, 5.972e24, 6356e3
@@ -616,7 +615,8 @@ def test_free_instance_twice(satellite_fmu, tmp_path, how):
     the library loaded segfaults inside fmpy: its second call jumps into the unloaded library.)"""
     script = tmp_path / "free_twice.py"
     script.write_text(FREE_TWICE)
-    proc = subprocess.run([sys.executable, str(script), str(satellite_fmu), how], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, str(script), str(satellite_fmu), how],
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "survived" in proc.stdout, (proc.returncode, proc.stderr[-2000:])
 
 
@@ -1022,6 +1022,7 @@ def _members(fmu):
         return {i.filename: (i.date_time, z.read(i)) for i in z.infolist()}
 
 
+@pytest.mark.fmu
 def test_rebuilding_gives_the_same_archives(tmp_path):
     """Two builds are byte for byte the same; with SOURCE_DATE_EPOCH set, only the documented fields
     differ: generationDateAndTime and the members' timestamps (the GUID is the same)."""

@@ -96,7 +96,7 @@ class DenseOutput:
         self._rtol, self._scale = rtol, np.asarray(scale, dtype=float)
         self._rate = float(rate)
         self._leaf = None          # (k, lo, hi, a_cell, b_cell, coefficients) of the last cell used
-        self._failed = (None, set())   # (k, sub-cells of cell k that did not fit)
+        self._failed: tuple[int | None, set] = (None, set())   # (k, sub-cells of cell k that did not fit)
         self.samples = 0
 
     def __call__(self, t: float):

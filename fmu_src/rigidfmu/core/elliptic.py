@@ -126,7 +126,7 @@ def agm_levels(k2: float) -> list:
     if not 0.0 <= k2 < 1.0:
         raise EllipticConvergenceError(f"the AGM needs 0 <= k^2 < 1, got k^2 = {k2!r}")
     a, b, c = 1.0, math.sqrt(1.0 - k2), math.sqrt(k2)
-    levels = []
+    levels: list = []
     for _ in range(AGM_MAX_ITER):
         if c <= 1.1102230246251565e-16 * a:
             return levels
@@ -179,8 +179,8 @@ class ThirdKindSeries:
     Weideman, SIAM Review 56, 2014) and integrates term by term:
     P_n(tau) = g0 tau + sum_k 2 g_k sin(k w tau) / (k w), w = pi / K. Sampling
     stops growing when the last sixteenth of the coefficients is at the FFT's
-    round-off (4e-16 of the integrand's largest value). One evaluation then costs a few microseconds instead of two Carlson
-    R_J integrals; the complete integrals check the series (mean * 2K = 2 Pi(n)).
+    round-off (4e-16 of the integrand's largest value). One evaluation then costs a few
+    microseconds instead of two Carlson R_J integrals; the complete integrals check the series (mean * 2K = 2 Pi(n)).
     """
 
     def __init__(self, ns, k2: float):

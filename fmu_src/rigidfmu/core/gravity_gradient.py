@@ -143,7 +143,8 @@ class GravityGradientAxisymmetric:
         r_hat = np.einsum("ijk,nj->nik", _EPS, r)        # r_hat[n] @ x = r_n x x
         p = quat_to_rot(self.qU) @ self._s0
         p_hat = hat(p)
-        s = np.einsum("nij,j->ni", F, p)                 # sweep 1: theta = 0
+        theta = np.zeros((STAGES, 3))                    # sweep 1: theta = 0
+        s = np.einsum("nij,j->ni", F, p)
         for sweep in range(2):                           # fixed-point sweeps
             if sweep:
                 # exp(hat theta) p to second order (theta <= STEP_THETA): theta x p = theta hat(p)

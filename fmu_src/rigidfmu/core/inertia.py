@@ -63,7 +63,7 @@ def composite(parts) -> MassProperties:
         raise InertiaError(f"total mass must be > 0, got {m_total}")
     com = sum(m * p for m, p, _ in parts) / m_total
     J = sum(parallel_axis(Jp, m, p - com) for m, p, Jp in parts)
-    return MassProperties(m_total, com, J)
+    return MassProperties(m_total, com, np.asarray(J))
 
 
 def principal_moments(J) -> np.ndarray:

@@ -100,7 +100,7 @@ class LieDP45:
         self.t = float(t0)
         self.x = np.array(x0, dtype=float)
         self.q = quat_normalize(q0)
-        self.h = None            # proposed next step; None until the first step
+        self.h: float | None = None   # proposed next step; None until the first step
         self._f0 = None          # FSAL: rhs at the current state, if still valid
         self.n_steps = self.n_rejected = self.n_rhs = 0
 

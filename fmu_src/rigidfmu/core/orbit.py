@@ -50,7 +50,7 @@ class KeplerArc:
         self.r = np.array(r, dtype=float)
         self.v = np.array(v, dtype=float)
         self.rp: float | None = None     # periapsis radius, computed when first needed
-        self._cells = None               # Chebyshev cells of the positions, built when needed
+        self._cells: DenseOutput | None = None   # Chebyshev cells of the positions, built when needed
 
     def at(self, t: float):
         """(r, v) at time t."""

@@ -111,7 +111,8 @@ class SatelliteDynamics:
         self.isotropic = bool(np.all(self.J == self.J[0, 0] * np.eye(3)))
         I = inertia.principal_moments(self.J)
         self.axisymmetric = bool(min(I[1] - I[0], I[2] - I[1]) <= _AXISYMMETRY_RTOL * I[2])
-        self._attitude = None      # the attitude scheme in use (core.attitude), None: choose anew
+        # the attitude scheme in use (core.attitude), None: choose anew
+        self._attitude: FreePrecession | GravityGradientPrecession | LieGroupRK | None = None
         self.F_ext = np.zeros(3)
         self.tau_ext = np.zeros(3)
         self.impacted = False
@@ -122,7 +123,7 @@ class SatelliteDynamics:
         self.r, self.v = self.orbit.r.copy(), self.orbit.v.copy()
         w0 = np.array(omega0, dtype=float)
         self._rot = LieDP45(self._rhs_rot, lambda x: x, self._scale_rot, tol, t0, w0, q0)
-        self._all = None   # coupled integrator, created when needed
+        self._all: LieDP45 | None = None   # coupled integrator, created when needed
         self.max_steps = None      # internal steps allowed per advance() (None: no limit)
 
     # --- right-hand sides -------------------------------------------------------------------

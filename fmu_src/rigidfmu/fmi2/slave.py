@@ -1,15 +1,15 @@
 """The FMI 2.0 adapter (pythonfmu): table-driven registration, value access, FMU state, XML.
 
 An FMI 2.0 model class combines a model mixin (``rigidfmu.models``: its interface in
-``VARIABLES`` and its hooks) with :class:`TableSlave` (see ``rigidfmu.fmi2.models``). The hooks: ``validate`` (model-specific checks beyond the
-table's ranges), ``start`` (build the physics core object once parameters are
-final), ``apply_inputs``/``inputs_differ`` (hand inputs to the core),
-``advance`` (integrate to a time) and ``output_values``/``publish`` (the Real
-outputs as one list). The step algorithm, the checks and the FMU state are the
+``VARIABLES`` and its hooks) with :class:`TableSlave` (see ``rigidfmu.fmi2.models``). The
+hooks: ``validate`` (model-specific checks beyond the table's ranges), ``start`` (build the
+physics core object once parameters are final), ``apply_inputs``/``inputs_differ`` (hand
+inputs to the core), ``advance`` (integrate to a time) and ``output_values``/``publish``
+(the Real outputs as one list). The step algorithm, the checks and the FMU state are the
 FMI-version-free :class:`~rigidfmu.fmi.lifecycle.TableLifecycle`'s; what is FMI 2.0
-(pythonfmu's registration, fmi2GetReal and the other accessors, the serialised FMU
-state, the model description) lives here, so neither the physics core nor the models
-import pythonfmu.
+(pythonfmu's registration, fmi2GetReal and the other accessors, the serialised FMU state,
+the model description) lives here, so neither the physics core nor the models import
+pythonfmu.
 """
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real
 
+from .. import __version__
 from ..fmi.errors import FmuError
 from ..fmi.lifecycle import BUILD, TableLifecycle
 from ..fmi.table import UNITS, Var, expand
@@ -43,7 +44,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     VARIABLES: tuple[Var, ...] = ()
     author = "rigid-body FMU team"
     license = "MIT"
-    version = "0.1.0"
+    version = __version__
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -238,8 +239,8 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                            f"of this FMU ({exc})") from None
 
     # --- model description ----------------------------------------------------------------
-    def to_xml(self, model_options=dict()) -> Element:
-        root = super().to_xml(model_options)
+    def to_xml(self, model_options=None) -> Element:
+        root = super().to_xml({} if model_options is None else model_options)
         rows = self._rows
         used_units = []
         variables = root.find("ModelVariables")

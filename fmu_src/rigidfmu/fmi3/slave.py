@@ -33,6 +33,7 @@ from pythonfmu3 import (Boolean, DefaultExperiment, Dimension, Fmi3Causality, Fm
                         Fmi3Slave, Fmi3Status, Fmi3StepResult, Fmi3Variability, Float64, Int32,
                         Unit)
 
+from .. import __version__
 from ..fmi.errors import FmuError
 from ..fmi.lifecycle import TableLifecycle
 from ..fmi.table import DIMS, UNITS, Var, scalar_name
@@ -107,7 +108,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     RECOVER = "instantiate the FMU again (it cannot restore FMU states)"
     AUTHOR = "rigid-body FMU team"
     LICENSE = "MIT"
-    VERSION = "0.1.0"
+    VERSION = __version__
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -252,8 +253,8 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
         self.log(msg, status=Fmi3Status.warning)
 
     # --- model description ----------------------------------------------------------------
-    def to_xml(self, model_options=dict()):
-        root = super().to_xml(model_options)
+    def to_xml(self, model_options=None):
+        root = super().to_xml({} if model_options is None else model_options)
         # pythonfmu3 0.3.4 writes canHandleVariableCommunicationStepSize from the wrong option
         # (the last common one); the model handles any step
         root.find("CoSimulation").set("canHandleVariableCommunicationStepSize", "true")
