@@ -68,6 +68,17 @@ def simulate3(fmu, stop, dt, start=None, start_time=0.0, outputs=None, log=None)
         shutil.rmtree(unzipdir, ignore_errors=True)
 
 
+def instance3(fmu, name="instance"):
+    """(instance, value references by name, unzip folder, log) of an FMI 3.0 FMU at the low level."""
+    md = read_model_description(str(fmu))
+    unzipdir = extract(str(fmu))
+    log = []
+    inst = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir,
+                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    inst.instantiate(logMessage=lambda env, st, cat, msg: log.append((int(st), msg.decode())))
+    return inst, {v.name: v.valueReference for v in md.modelVariables}, unzipdir, log
+
+
 def refused3(fmu, start, stop=1.0, dt=0.1):
     log = []
     try:
@@ -198,13 +209,7 @@ def test_bad_parameters_and_inputs_are_refused_with_the_fmi2_messages(fmi3_dir, 
     assert status == FMI3_FATAL and "J_body[1,2] = 0.1 but J_body[2,1] = 0.2" in text
 
     # a refusal in fmi3DoStep is fmi3Error with the message logged
-    md = read_model_description(str(fmu3))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzipdir = extract(str(fmu3))
-    log = []
-    inst = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="Satellite",
-                     instanceName="instance")
-    inst.instantiate(logMessage=lambda env, st, cat, msg: log.append((int(st), msg.decode())))
+    inst, vr, unzipdir, log = instance3(fmu3)
     try:
         inst.enterInitializationMode(startTime=0.0)
         inst.exitInitializationMode()
@@ -290,14 +295,7 @@ def test_both_fmi_versions_discard_a_too_long_step_the_same_way(fmi3_dir, spin):
         inst2.freeFMUstate(saved)
         inst2.freeInstance()
 
-    fmu3 = fmi3_dir / "Spinner.fmu"
-    md = read_model_description(str(fmu3))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzipdir = extract(str(fmu3))
-    log3 = []
-    inst3 = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="Spinner",
-                      instanceName="budget")
-    inst3.instantiate(logMessage=lambda env, st, cat, msg: log3.append((int(st), msg.decode())))
+    inst3, vr, unzipdir, log3 = instance3(fmi3_dir / "Spinner.fmu", "budget")
     try:
         inst3.enterInitializationMode(startTime=0.0)
         inst3.setInt32([vr["integrator"]], [1])
