@@ -19,7 +19,7 @@ import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SOURCES = [HERE / "pyembed.c", HERE / "rigidfmu_fmi2.c"]
+SOURCES = [HERE / "pyembed.c", HERE / "pymodel.c", HERE / "rigidfmu_fmi2.c"]
 ABI_CHECK = HERE / "pyembed_abi_check.c"
 PROBE = HERE / "pyprobe.py"
 RECORD_NAME = "rigidfmu_python.txt"  # PE_RECORD_FILE in pyembed.h

@@ -1,6 +1,7 @@
 /*
  * pyembed.h -- the embedded-Python part of the FMUs' native layer, shared by
- * every FMI version's API file (rigidfmu_fmi2.c today).
+ * every FMI version's API file (rigidfmu_fmi2.c and an FMI 3.0 one; pymodel.c
+ * builds the FMI-version-free handling of the model object on it).
  *
  * It owns: finding a Python for a process that has none (the environment
  * variable RIGIDFMU_PYTHON, the interpreter recorded at build time in

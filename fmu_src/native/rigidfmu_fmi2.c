@@ -19,10 +19,12 @@
  * starting an interpreter in any host (pyembed.c: a Python host keeps its own,
  * a C host gets one without any set-up), the table of stable-ABI functions
  * that makes one binary run on CPython 3.10-3.13, threads, exception texts
- * and importing the model -- is in pyembed.c, which an FMI 3.0 layer can
- * share. Rules that follow from it (pyembed.h): Python is never finalised and
- * no destructor is registered, so the host may dlclose() us at any time; no
- * Python object points into this library.
+ * and importing the model -- is in pyembed.c, and what is done with the model
+ * object whatever the FMI version (constructing it, its log queue, FMU-state
+ * handles and their serialised header) is in pymodel.c; an FMI 3.0 layer
+ * shares both. Rules that follow from it (pyembed.h): Python is never
+ * finalised and no destructor is registered, so the host may dlclose() us at
+ * any time; no Python object points into this library.
  */
 #include <errno.h>
 #include <limits.h>
@@ -37,8 +39,7 @@
 
 #include "fmi2Functions.h"
 #include "pyembed.h"
-
-#define PE_SSIZE_MAX ((Py_ssize_t)(((size_t)-1) >> 1))
+#include "pymodel.h"
 
 /* ------------------------------------------------------------------------- */
 /* FMI state machine (FMI 2.0 CS, section 4.2.4; async states never occur).   */
@@ -104,7 +105,6 @@ static int lifecycle_index(FsmState s)
 /* Instances and FMU states                                                   */
 
 #define INSTANCE_MAGIC 0x52464d55u /* "RFMU" */
-#define FMUSTATE_MAGIC 0x52465354u /* "RFST" */
 
 typedef struct {
     /* Two pointers first: free() scribbles on the first 16 bytes of a block.
@@ -118,9 +118,7 @@ typedef struct {
     int visible;
     FsmState state;
     double time; /* last successful communication point */
-    PyObject *cls;
-    PyObject *init_kwargs; /* kept so fmi2Reset can re-create the object */
-    PyObject *obj;
+    PmModel m; /* the model's class, constructor arguments (for fmi2Reset) and object */
     int holds_thread_ref;
     pthread_t creator;
     char *strbuf; /* backing store of the strings fmi2GetString returns */
@@ -130,18 +128,6 @@ typedef struct {
     char errbuf[PE_MSG_CAP];
 } Instance;
 
-typedef struct {
-    PyObject *py_state;
-    PyObject *serialized; /* cache filled by fmi2SerializedFMUstateSize */
-    unsigned magic;
-    int has_fsm; /* false for foreign serialised states without our header */
-    FsmState fsm;
-    double time;
-} FmuState;
-
-/* Serialised layout: "RFS1", int32 state, double time, then the model's bytes. */
-#define SER_MAGIC "RFS1"
-#define SER_HEADER 16
 
 /* ------------------------------------------------------------------------- */
 /* Process-wide Python bookkeeping, guarded by the GIL. The names are dropped */
@@ -154,8 +140,7 @@ static int g_live_instances;
     X(setup_experiment) X(enter_initialization_mode) X(exit_initialization_mode) X(do_step) \
     X(terminate) X(get_real) X(get_integer) X(get_boolean) X(get_string) X(set_real)     \
     X(set_integer) X(set_boolean) X(set_string) X(_get_fmu_state) X(_set_fmu_state)      \
-    X(_fmu_state_to_bytes) X(_fmu_state_from_bytes) X(log_queue) X(status) X(category)   \
-    X(msg) X(clear) X(terminated_by_model) X(__name__)
+    X(_fmu_state_from_bytes) X(terminated_by_model)
 
 static struct {
 #define X(n) PyObject *n;
@@ -169,14 +154,14 @@ static void names_release(void)
 #define X(n) PE_CLEAR(N.n);
     NAME_LIST(X)
 #undef X
-    pe_release();
+    pm_release();
 }
 
 /* Returns -1 (exception cleared) when out of memory; then nothing is retained. */
 static int names_retain(void)
 {
     if (g_live_instances == 0) {
-        if (pe_retain() < 0) return -1;
+        if (pm_retain() < 0) return -1;
 #define X(n)                                             \
     if (!(N.n = py.PyUnicode_InternFromString(#n))) {    \
         py.PyErr_Clear();                                \
@@ -252,65 +237,13 @@ static void inst_log(const Instance *c, fmi2Status st, const char *fmt, ...)
 /* ------------------------------------------------------------------------- */
 /* The model's log queue (GIL held, no exception pending)                     */
 
-static void forward_log_item(Instance *c, PyObject *item)
+static void log_sink(void *ctx, int status, const char *category, const char *msg)
 {
-    long st = fmi2OK;
-    PyObject *v = py.PyObject_GetAttr(item, N.status);
-    if (v) {
-        PyObject *idx = py.PyNumber_Index(v); /* accepts Fmi2Status (an IntEnum) */
-        if (idx) {
-            st = py.PyLong_AsLong(idx);
-            PE_DECREF(idx);
-        }
-        PE_DECREF(v);
-    }
-    py.PyErr_Clear();
-    if (st < fmi2OK) st = fmi2OK;
-    if (st > fmi2Fatal) st = fmi2Fatal;
-    /* Warnings and worse explain a status the host sees, so they always go out;
-     * plain information only when the host asked for debug logging. */
-    if (st == fmi2OK && !c->logging_on) return;
-
-    PyObject *cat = py.PyObject_GetAttr(item, N.category);
-    PyObject *msg = py.PyObject_GetAttr(item, N.msg);
-    PyObject *msg_s = msg ? py.PyObject_Str(msg) : NULL;
-    const char *cs = pe_isinstance(cat, py.PyUnicode_Type) ? pe_utf8(cat) : NULL;
-    const char *ms = pe_utf8(msg_s);
-    py.PyErr_Clear();
-    emit(&c->cb, c->name, (fmi2Status)st, cs, ms ? ms : "(unprintable log message)");
-    PE_DECREF(cat);
-    PE_DECREF(msg);
-    PE_DECREF(msg_s);
+    const Instance *c = ctx;
+    emit(&c->cb, c->name, (fmi2Status)status, category, msg);
 }
 
-static void drain_log_queue(Instance *c)
-{
-    if (!c->obj) return;
-    PyObject *q = py.PyObject_GetAttr(c->obj, N.log_queue);
-    if (!q) {
-        py.PyErr_Clear();
-        return;
-    }
-    Py_ssize_t n = py.PyList_Size(q);
-    if (n == 0) { /* the hot path */
-        PE_DECREF(q);
-        return;
-    }
-    if (n < 0) py.PyErr_Clear(); /* not a list: any sequence with clear() */
-    /* Snapshot and empty the queue first: forwarding calls the host, which
-     * may call back into this instance. */
-    PyObject *items = py.PySequence_List(q);
-    if (items) {
-        if (n > 0) py.PyList_SetSlice(q, 0, PE_SSIZE_MAX, NULL);
-        else PE_DECREF(py.PyObject_CallMethodObjArgs(q, N.clear, NULL));
-        py.PyErr_Clear();
-        Py_ssize_t m = py.PyList_Size(items);
-        for (Py_ssize_t i = 0; i < m; i++) forward_log_item(c, py.PyList_GetItem(items, i));
-        PE_DECREF(items);
-    }
-    py.PyErr_Clear();
-    PE_DECREF(q);
-}
+static void drain_log_queue(Instance *c) { pm_drain_log_queue(c->m.obj, c->logging_on, log_sink, c); }
 
 /* The traceback is debug information: a separate OK message, sent only with
  * debug logging on, so the status message itself reads the same either way. */
@@ -371,9 +304,7 @@ static fmi2Status settle(Instance *c, fmi2Status st, FsmState on_success)
 
 static PyObject *call_method(Instance *c, PyObject *name, PyObject *a, PyObject *b)
 {
-    if (b) return py.PyObject_CallMethodObjArgs(c->obj, name, a, b, NULL);
-    if (a) return py.PyObject_CallMethodObjArgs(c->obj, name, a, NULL);
-    return py.PyObject_CallMethodObjArgs(c->obj, name, NULL);
+    return pm_call(c->m.obj, name, a, b);
 }
 
 /* ------------------------------------------------------------------------- */
@@ -423,113 +354,18 @@ static fmi2Status arg_error(Instance *c, const char *fmt, ...)
 /* ------------------------------------------------------------------------- */
 /* Loading the model                                                          */
 
-static int hex_value(char ch)
-{
-    if (ch >= '0' && ch <= '9') return ch - '0';
-    if (ch >= 'a' && ch <= 'f') return ch - 'a' + 10;
-    if (ch >= 'A' && ch <= 'F') return ch - 'A' + 10;
-    return -1;
-}
-
-/* "file:///a%20b/resources", "file://localhost/...", "file:/..." or a plain
- * path -> malloc'd local path without trailing slash; NULL with err set. */
-static char *uri_to_path(const char *uri, char *err, size_t cap)
-{
-    const char *p = uri;
-    if (strncasecmp(p, "file:", 5) == 0) {
-        p += 5;
-        if (strncmp(p, "//", 2) == 0) {
-            p += 2;
-            const char *slash = strchr(p, '/');
-            size_t host_len = slash ? (size_t)(slash - p) : strlen(p);
-            if (host_len && !(host_len == 9 && strncasecmp(p, "localhost", 9) == 0)) {
-                pe_format(err, cap, "resourceLocation '%s' names a remote host", uri);
-                return NULL;
-            }
-            p += host_len;
-        }
-    }
-    if (*p != '/') {
-        pe_format(err, cap, "resourceLocation '%s' is not an absolute file URI", uri);
-        return NULL;
-    }
-    char *out = malloc(strlen(p) + 1), *q = out;
-    if (!out) {
-        pe_format(err, cap, "out of memory");
-        return NULL;
-    }
-    for (; *p; p++) {
-        int hi = p[0] == '%' ? hex_value(p[1]) : -1;
-        int lo = hi >= 0 ? hex_value(p[2]) : -1;
-        if (lo >= 0) {
-            *q++ = (char)(hi * 16 + lo);
-            p += 2;
-        } else {
-            *q++ = *p;
-        }
-    }
-    while (q > out + 1 && q[-1] == '/') q--;
-    *q = '\0';
-    return out;
-}
-
-static void log_load_exception(Instance *c, const char *what)
-{
-    char *trace = NULL;
-    pe_take_exception(c->errbuf, sizeof c->errbuf, NULL, 1, c->logging_on ? &trace : NULL);
-    inst_log(c, fmi2Error, "fmi2Instantiate: %s: %s", what, c->errbuf);
-    emit_trace(c, trace);
-}
-
 /* Imports the model class and constructs the model object (GIL held). */
 static int load_model(Instance *c)
 {
-    char *modname = NULL, *trace = NULL;
-    PyObject *cls = pe_import_model(c->resources_dir, "Fmi2Slave", &modname, c->errbuf,
-                                    sizeof c->errbuf, c->logging_on ? &trace : NULL);
-    if (!cls) {
+    char *trace = NULL;
+    if (!pm_load(&c->m, c->resources_dir, "Fmi2Slave", c->name, c->visible, c->errbuf,
+                 sizeof c->errbuf, c->logging_on ? &trace : NULL)) {
         inst_log(c, fmi2Error, "fmi2Instantiate: %s", c->errbuf);
         emit_trace(c, trace);
         return 0;
     }
-    int ok = 0;
-    PyObject *kwargs = py.PyDict_New(), *empty = py.PyTuple_New(0), *obj = NULL;
-    PyObject *name = py.PyUnicode_DecodeUTF8(c->name, (Py_ssize_t)strlen(c->name), "replace");
-    PyObject *dir = py.PyUnicode_DecodeFSDefault(c->resources_dir);
-    if (!kwargs || !empty || !name || !dir ||
-        py.PyDict_SetItemString(kwargs, "instance_name", name) < 0 ||
-        py.PyDict_SetItemString(kwargs, "resources", dir) < 0 ||
-        py.PyDict_SetItemString(kwargs, "visible", c->visible ? PE_TRUE : PE_FALSE) < 0 ||
-        py.PyDict_SetItemString(kwargs, "logger", PE_NONE) < 0) {
-        log_load_exception(c, "cannot build the constructor arguments");
-        goto done;
-    }
-    obj = py.PyObject_Call(cls, empty, kwargs);
-    if (!obj) {
-        PyObject *cname = py.PyObject_GetAttr(cls, N.__name__);
-        const char *cn = pe_utf8(cname);
-        char what[1200];
-        pe_format(what, sizeof what, "%s.%s(...) failed", modname, cn ? cn : "?");
-        PE_DECREF(cname);
-        log_load_exception(c, what);
-        goto done;
-    }
-    c->obj = obj;
-    c->cls = cls;
-    c->init_kwargs = kwargs;
-    obj = cls = kwargs = NULL;
     drain_log_queue(c);
-    ok = 1;
-done:
-    PE_DECREF(obj);
-    PE_DECREF(kwargs);
-    PE_DECREF(empty);
-    PE_DECREF(name);
-    PE_DECREF(dir);
-    PE_DECREF(cls);
-    py.PyErr_Clear();
-    free(modname);
-    return ok;
+    return 1;
 }
 
 /* ------------------------------------------------------------------------- */
@@ -585,7 +421,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Instance *c = calloc(1, sizeof *c);
     if (c) {
         c->name = strdup(name);
-        c->resources_dir = uri_to_path(fmuResourceLocation, c->errbuf, sizeof c->errbuf);
+        c->resources_dir = pm_resource_dir(fmuResourceLocation, 1, c->errbuf, sizeof c->errbuf);
     }
     if (!c || !c->name || !c->resources_dir) {
         char msg[PE_MSG_CAP];
@@ -615,9 +451,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!retained) inst_log(c, fmi2Error, "fmi2Instantiate: out of memory");
     if (ok) ok = load_model(c);
     if (!ok) {
-        PE_CLEAR(c->obj);
-        PE_CLEAR(c->cls);
-        PE_CLEAR(c->init_kwargs);
+        pm_clear(&c->m);
         if (retained) names_release();
     }
     py.PyGILState_Release(g);
@@ -636,9 +470,7 @@ void fmi2FreeInstance(fmi2Component comp)
     if (!valid(c)) return;
     c->magic = 0;
     PyGILState_STATE g = py.PyGILState_Ensure();
-    PE_CLEAR(c->obj);
-    PE_CLEAR(c->cls);
-    PE_CLEAR(c->init_kwargs);
+    pm_clear(&c->m);
     py.PyErr_Clear(); /* a failing __del__ must not leak an exception to the next call */
     names_release();
     py.PyGILState_Release(g);
@@ -660,7 +492,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
                          stopTimeDefined ? py.PyFloat_FromDouble(stopTime) : pe_newref(PE_NONE),
                          toleranceDefined ? py.PyFloat_FromDouble(tolerance) : pe_newref(PE_NONE)};
     PyObject *r = (args[0] && args[1] && args[2])
-                      ? py.PyObject_CallMethodObjArgs(c->obj, N.setup_experiment, args[0], args[1],
+                      ? py.PyObject_CallMethodObjArgs(c->m.obj, N.setup_experiment, args[0], args[1],
                                                       args[2], NULL)
                       : NULL;
     for (int i = 0; i < 3; i++) PE_DECREF(args[i]);
@@ -711,16 +543,14 @@ fmi2Status fmi2Reset(fmi2Component comp)
     PyGILState_STATE g = py.PyGILState_Ensure();
     /* Build the new object before dropping the old one, so a failing
      * constructor leaves the instance usable (in the error state). */
-    PyObject *empty = py.PyTuple_New(0);
-    PyObject *obj = empty ? py.PyObject_Call(c->cls, empty, c->init_kwargs) : NULL;
-    PE_DECREF(empty);
+    PyObject *obj = pm_construct(&c->m);
     if (!obj) {
         st = py_finish(c, "fmi2Reset", 1);
         if (st < fmi2Error) st = fmi2Error; /* there is no new object either way */
     } else {
         drain_log_queue(c);
-        PyObject *old = c->obj;
-        c->obj = obj;
+        PyObject *old = c->m.obj;
+        c->m.obj = obj;
         PE_DECREF(old);
         py.PyErr_Clear();
         drain_log_queue(c);
@@ -747,23 +577,12 @@ static int begin_access(Instance *c, const char *fn, unsigned allowed, const voi
     return 1;
 }
 
-static PyObject *vr_list(const fmi2ValueReference vr[], size_t nvr)
-{
-    PyObject *l = py.PyList_New((Py_ssize_t)nvr);
-    for (size_t i = 0; l && i < nvr; i++) {
-        PyObject *v = py.PyLong_FromUnsignedLong(vr[i]);
-        if (!v) PE_CLEAR(l);
-        else py.PyList_SetItem(l, (Py_ssize_t)i, v);
-    }
-    return l;
-}
-
 /* Calls method(vrs) and returns its result as a list of nvr items (a new
  * reference; the model's own list when it returns one), or NULL with *st set. */
 static PyObject *call_getter(Instance *c, const char *fn, PyObject *method,
                              const fmi2ValueReference vr[], size_t nvr, fmi2Status *st)
 {
-    PyObject *vrs = vr_list(vr, nvr);
+    PyObject *vrs = pm_vr_list(vr, nvr);
     PyObject *r = vrs ? call_method(c, method, vrs, NULL) : NULL;
     PE_DECREF(vrs);
     *st = py_finish(c, fn, r == NULL);
@@ -793,7 +612,7 @@ static PyObject *call_getter(Instance *c, const char *fn, PyObject *method,
 static fmi2Status call_setter(Instance *c, const char *fn, PyObject *method,
                               const fmi2ValueReference vr[], size_t nvr, PyObject *values)
 {
-    PyObject *vrs = values ? vr_list(vr, nvr) : NULL;
+    PyObject *vrs = values ? pm_vr_list(vr, nvr) : NULL;
     PyObject *r = vrs ? call_method(c, method, vrs, values) : NULL;
     PE_DECREF(vrs);
     PE_DECREF(values);
@@ -1004,31 +823,12 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
 /* ------------------------------------------------------------------------- */
 /* FMU state                                                                  */
 
-static int valid_state(const FmuState *s) { return s && s->magic == FMUSTATE_MAGIC; }
-
-static void fmustate_clear(FmuState *s)
-{
-    PE_CLEAR(s->py_state);
-    PE_CLEAR(s->serialized);
-}
-
 /* Stores py_state (stolen) into *slot, reusing a handle the host passes back. */
 static fmi2Status fmustate_store(Instance *c, const char *fn, fmi2FMUstate *slot,
                                  PyObject *py_state, int has_fsm, FsmState fsm, double time)
 {
-    FmuState *s = *slot;
-    if (s) {
-        fmustate_clear(s);
-    } else if (!(s = calloc(1, sizeof *s))) {
-        PE_DECREF(py_state);
+    if (pm_state_store((PmState **)slot, py_state, has_fsm, (int32_t)fsm, time) < 0)
         return arg_error(c, "%s: out of memory", fn);
-    }
-    s->magic = FMUSTATE_MAGIC;
-    s->py_state = py_state;
-    s->has_fsm = has_fsm;
-    s->fsm = fsm;
-    s->time = time;
-    *slot = s;
     return fmi2OK;
 }
 
@@ -1038,7 +838,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate)
     fmi2Status st;
     if (!enter(c, "fmi2GetFMUstate", MASK_ANY_BUT_FATAL, &st)) return st;
     if (!FMUstate) return arg_error(c, "fmi2GetFMUstate: FMUstate is NULL");
-    if (*FMUstate && !valid_state(*FMUstate))
+    if (*FMUstate && !pm_state_valid(*FMUstate))
         return arg_error(c, "fmi2GetFMUstate: *FMUstate is not an FMU state of this FMU");
     PyGILState_STATE g = py.PyGILState_Ensure();
     PyObject *state = call_method(c, N._get_fmu_state, NULL, NULL);
@@ -1056,8 +856,8 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate)
     Instance *c = comp;
     fmi2Status st;
     if (!enter(c, "fmi2SetFMUstate", MASK_ANY_BUT_FATAL, &st)) return st;
-    FmuState *s = FMUstate;
-    if (!valid_state(s)) return arg_error(c, "fmi2SetFMUstate: not a valid FMU state");
+    PmState *s = FMUstate;
+    if (!pm_state_valid(s)) return arg_error(c, "fmi2SetFMUstate: not a valid FMU state");
     PyGILState_STATE g = py.PyGILState_Ensure();
     PyObject *r = call_method(c, N._set_fmu_state, s->py_state, NULL);
     st = py_finish(c, "fmi2SetFMUstate", r == NULL);
@@ -1065,7 +865,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate)
     py.PyGILState_Release(g);
     /* The wrapper's state machine and clock are part of the FMU state. */
     if (st <= fmi2Warning && s->has_fsm) {
-        c->state = s->fsm;
+        c->state = (FsmState)s->fsm;
         c->time = s->time;
     }
     return settle(c, st, 0);
@@ -1077,29 +877,21 @@ fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate)
     fmi2Status st;
     if (!enter(c, "fmi2FreeFMUstate", MASK_ANY_BUT_FATAL, &st)) return st;
     if (!FMUstate || !*FMUstate) return fmi2OK;
-    FmuState *s = *FMUstate;
-    if (!valid_state(s)) return arg_error(c, "fmi2FreeFMUstate: not a valid FMU state");
+    if (!pm_state_valid(*FMUstate)) return arg_error(c, "fmi2FreeFMUstate: not a valid FMU state");
     PyGILState_STATE g = py.PyGILState_Ensure();
-    fmustate_clear(s);
+    pm_state_free(*FMUstate);
     py.PyErr_Clear();
     py.PyGILState_Release(g);
-    s->magic = 0;
-    free(s);
     *FMUstate = NULL;
     return fmi2OK;
 }
 
 /* Fills s->serialized via the model class's _fmu_state_to_bytes (GIL held). */
-static fmi2Status ensure_serialized(Instance *c, const char *fn, FmuState *s)
+static fmi2Status ensure_serialized(Instance *c, const char *fn, PmState *s)
 {
-    if (s->serialized) return fmi2OK;
-    PyObject *r = py.PyObject_CallMethodObjArgs(c->cls, N._fmu_state_to_bytes, s->py_state, NULL);
-    fmi2Status st = py_finish(c, fn, r == NULL);
-    if (!r) return st;
-    s->serialized = py.PyBytes_FromObject(r);
-    PE_DECREF(r);
-    if (!s->serialized) return bad_result(c, "%s: _fmu_state_to_bytes() did not return bytes", fn);
-    return st;
+    int r = pm_state_serialize(c->m.cls, s);
+    if (r == -2) return bad_result(c, "%s: _fmu_state_to_bytes() did not return bytes", fn);
+    return py_finish(c, fn, r < 0);
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate, size_t *size)
@@ -1107,13 +899,13 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
     Instance *c = comp;
     fmi2Status st;
     if (!enter(c, "fmi2SerializedFMUstateSize", MASK_ANY_BUT_FATAL, &st)) return st;
-    FmuState *s = FMUstate;
-    if (!valid_state(s) || !size)
+    PmState *s = FMUstate;
+    if (!pm_state_valid(s) || !size)
         return arg_error(c, "fmi2SerializedFMUstateSize: %s",
                          size ? "not a valid FMU state" : "size is NULL");
     PyGILState_STATE g = py.PyGILState_Ensure();
     st = ensure_serialized(c, "fmi2SerializedFMUstateSize", s);
-    if (st <= fmi2Warning) *size = SER_HEADER + (size_t)py.PyBytes_Size(s->serialized);
+    if (st <= fmi2Warning) *size = pm_state_size(s);
     py.PyGILState_Release(g);
     return settle(c, st, 0);
 }
@@ -1124,24 +916,20 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate,
     Instance *c = comp;
     fmi2Status st;
     if (!enter(c, "fmi2SerializeFMUstate", MASK_ANY_BUT_FATAL, &st)) return st;
-    FmuState *s = FMUstate;
-    if (!valid_state(s) || !serializedState)
+    PmState *s = FMUstate;
+    if (!pm_state_valid(s) || !serializedState)
         return arg_error(c, "fmi2SerializeFMUstate: %s",
                          serializedState ? "not a valid FMU state" : "serializedState is NULL");
     PyGILState_STATE g = py.PyGILState_Ensure();
     st = ensure_serialized(c, "fmi2SerializeFMUstate", s);
     if (st <= fmi2Warning) {
-        size_t need = SER_HEADER + (size_t)py.PyBytes_Size(s->serialized);
+        size_t need = pm_state_size(s);
         if (size < need) {
             py.PyGILState_Release(g);
             return arg_error(c, "fmi2SerializeFMUstate: buffer of %zu bytes is too small (%zu needed)",
                              size, need);
         }
-        int32_t fsm = s->has_fsm ? (int32_t)s->fsm : 0;
-        memcpy(serializedState, SER_MAGIC, 4);
-        memcpy(serializedState + 4, &fsm, 4);
-        memcpy(serializedState + 8, &s->time, 8);
-        memcpy(serializedState + SER_HEADER, py.PyBytes_AsString(s->serialized), need - SER_HEADER);
+        pm_state_write(s, (unsigned char *)serializedState);
     }
     py.PyGILState_Release(g);
     return settle(c, st, 0);
@@ -1156,26 +944,17 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serialized
     if (!FMUstate || (!serializedState && size))
         return arg_error(c, "fmi2DeSerializeFMUstate: %s is NULL",
                          FMUstate ? "serializedState" : "FMUstate");
-    if (*FMUstate && !valid_state(*FMUstate))
+    if (*FMUstate && !pm_state_valid(*FMUstate))
         return arg_error(c, "fmi2DeSerializeFMUstate: *FMUstate is not an FMU state of this FMU");
-    /* Our header carries the state machine and clock; bytes without it (say,
-     * from the stock binary) restore only the model's own state. */
-    int has_fsm = 0;
-    int32_t fsm = 0;
-    double time = 0.0;
-    size_t off = 0;
-    if (size >= SER_HEADER && memcmp(serializedState, SER_MAGIC, 4) == 0) {
-        memcpy(&fsm, serializedState + 4, 4);
-        memcpy(&time, serializedState + 8, 8);
-        has_fsm = fsm != 0 && (fsm & MASK_ANY_BUT_FATAL) == fsm && (fsm & (fsm - 1)) == 0;
-        off = SER_HEADER;
-    }
+    int has_fsm;
+    int32_t fsm;
+    double time;
     PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *payload =
-        py.PyBytes_FromStringAndSize((const char *)serializedState + off, (Py_ssize_t)(size - off));
+    PyObject *payload = pm_state_payload((const unsigned char *)serializedState, size,
+                                         MASK_ANY_BUT_FATAL, &has_fsm, &fsm, &time);
     PyObject *state = NULL;
     if (payload) {
-        state = py.PyObject_CallMethodObjArgs(c->cls, N._fmu_state_from_bytes, payload, NULL);
+        state = py.PyObject_CallMethodObjArgs(c->m.cls, N._fmu_state_from_bytes, payload, NULL);
         PE_DECREF(payload);
     }
     st = py_finish(c, "fmi2DeSerializeFMUstate", state == NULL);
@@ -1317,7 +1096,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component comp, const fmi2StatusKind s, fmi2
     if (!begin_status(c, "fmi2GetBooleanStatus", value, &st)) return st;
     if (s != fmi2Terminated) return fmi2Discard;
     PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *flag = py.PyObject_GetAttr(c->obj, N.terminated_by_model);
+    PyObject *flag = py.PyObject_GetAttr(c->m.obj, N.terminated_by_model);
     int truth = flag ? py.PyObject_IsTrue(flag) : 0;
     PE_DECREF(flag);
     py.PyErr_Clear();
