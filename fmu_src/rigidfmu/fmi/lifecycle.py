@@ -25,6 +25,7 @@ This module imports neither pythonfmu nor pythonfmu3; the adapters translate the
 """
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -59,6 +60,8 @@ class TableLifecycle:
     RETRY_UNCHANGED = "restore an FMU state ({fmi}SetFMUstate) and use"
     RETRY_AFTER_HALF_WAY = "restore an FMU state saved before the step ({fmi}SetFMUstate) and use"
     RECOVER = "restore an FMU state saved before it ({fmi}SetFMUstate) or reset the FMU"
+    # the FMI function that deserialises an FMU state, as its FMI version spells it
+    DESERIALIZE_CALL = "{fmi}DeSerializeFMUstate"
 
     def _init_lifecycle(self):
         """The lifecycle's own state, after the adapter registered the variables."""
@@ -232,6 +235,19 @@ class TableLifecycle:
             raise FmuError(f"currentCommunicationPoint = {current_time!r} does not continue the "
                            f"simulation, which is at t = {self.time!r} s")
 
+    # --- FMI calls ------------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        """The experiment of {FMI}SetupExperiment (FMI 2.0) or {FMI}EnterInitializationMode
+        (FMI 3.0): the start time and, if defined, the tolerance."""
+        self.time = float(start_time)
+        if tolerance is not None:
+            if not (math.isfinite(tolerance) and 0.0 < tolerance <= self.MAX_TOLERANCE):
+                raise FmuError(f"tolerance = {tolerance!r} is invalid: valid range is "
+                               f"0 < tolerance <= {self.MAX_TOLERANCE:g}")
+            self.tolerance = float(tolerance)
+        if not math.isfinite(self.time):
+            raise FmuError(f"startTime = {start_time!r} is invalid: valid range is finite s")
+
     # --- hook calls -----------------------------------------------------------------------
     def _initialize(self):
         """Body of ExitInitializationMode: check, validate, start, first outputs."""
@@ -319,8 +335,21 @@ class TableLifecycle:
     # --- FMU state ------------------------------------------------------------------------
     # The whole state as plain JSON values: the clock, every variable of the table, the flags
     # and the physics core object's own snapshot (integrator state, step size, FSAL cache,
-    # counters, epochs, ...). Serialised as JSON with sorted keys and repr floats by the
-    # adapter, it is deterministic and every float round-trips exactly.
+    # counters, epochs, ...). Serialised as JSON with sorted keys and repr floats
+    # (_fmu_state_to_bytes, which the native layers call on the class), it is deterministic
+    # and every float round-trips exactly.
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return json.dumps(state, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes):
+        try:
+            return json.loads(bytes(data).decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise FmuError(f"{cls.DESERIALIZE_CALL.format(fmi=cls.FMI)}: the bytes are not a "
+                           f"serialized FMU state of this FMU ({exc})") from None
+
     def _get_fmu_state(self) -> dict:
         self._catch_up()
         values = {}

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import datetime
 import hashlib
-import json
-import math
 import os
 import uuid
 from xml.etree.ElementTree import Element, SubElement, tostring
@@ -126,16 +124,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     # come from TableLifecycle
 
     # --- FMI calls ------------------------------------------------------------------------
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self.time = float(start_time)
-        if tolerance is not None:
-            if not (math.isfinite(tolerance) and 0.0 < tolerance <= self.MAX_TOLERANCE):
-                raise FmuError(f"tolerance = {tolerance!r} is invalid: valid range is "
-                               f"0 < tolerance <= {self.MAX_TOLERANCE:g}")
-            self.tolerance = float(tolerance)
-        if not math.isfinite(self.time):
-            raise FmuError(f"startTime = {start_time!r} is invalid: valid range is finite s")
-
+    # setup_experiment (the start time and tolerance) comes from TableLifecycle
     def exit_initialization_mode(self):
         self._initialize()
 
@@ -221,22 +210,10 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     def set_string(self, vrs, values):
         raise self._access_error("fmi2SetString", vrs, "String")
 
-    # --- FMU state: TableLifecycle's dict, serialised as JSON -----------------------------------
+    # --- FMU state: TableLifecycle's dict, serialised as JSON by TableLifecycle --------------
     def _set_fmu_state(self, state):
         super()._set_fmu_state(state)
         self._initial_stale = True
-
-    @staticmethod
-    def _fmu_state_to_bytes(state) -> bytes:
-        return json.dumps(state, sort_keys=True, separators=(",", ":")).encode("utf-8")
-
-    @staticmethod
-    def _fmu_state_from_bytes(data: bytes):
-        try:
-            return json.loads(bytes(data).decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise FmuError(f"fmi2DeSerializeFMUstate: the bytes are not a serialized FMU state "
-                           f"of this FMU ({exc})") from None
 
     # --- model description ----------------------------------------------------------------
     def to_xml(self, model_options=None) -> Element:
