@@ -225,8 +225,8 @@ def build_fmu(name: str, dest: Path = DEFAULT_DEST, wrapper: Path | None = None,
 
 
 # --- FMI 3.0 variants (pythonfmu3) ----------------------------------------------------------
-# The same model mixins on rigidfmu.fmi3.slave.TableSlave3, into <dest>/fmi3/. pythonfmu3's own
-# native binary is kept (see rigidfmu/fmi3/slave.py for what that implies).
+# The same model mixins on rigidfmu.fmi3.slave.TableSlave3, into <dest>/fmi3/, with our own FMI 3.0
+# native layer instead of pythonfmu3's binary (see native/rigidfmu_fmi3.c).
 MODELS_FMI3 = ("Satellite", "Spinner")       # classes of rigidfmu.fmi3.models
 FMI3_SUBDIR = "fmi3"
 
@@ -246,12 +246,17 @@ from {package}.{module} import {name} as _{name}
 
 class {name}(_{name}, Fmi3Slave):
     """The {name} model as an FMI 3.0 co-simulation FMU (rigidfmu.{module}.{name})."""
+
+
+slave_class = "{name}"
 '''
 
 
-def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Preset | None = None) -> Path:
-    """Build the FMI 3.0 ``dest/<name>.fmu`` with pythonfmu3 and return its path; ``preset``:
-    build that preset of an FMI 3.0 model (named ``preset.name``) instead."""
+def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Preset | None = None,
+               wrapper: Path | None = None, record: bytes | None = None) -> Path:
+    """Build the FMI 3.0 ``dest/<name>.fmu`` with pythonfmu3 and our FMI 3.0 native layer and
+    return its path; ``preset``: build that preset of an FMI 3.0 model (named ``preset.name``)
+    instead; ``wrapper``, ``record``: as for :func:`build_fmu` (the compiled FMI 3.0 layer)."""
     from pythonfmu3.builder import FmuBuilder as Fmu3Builder
 
     base = name if preset is None else preset.base
@@ -271,9 +276,14 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Prese
         entry.write_text(ENTRY_TEMPLATE_FMI3.format(name=name, package=package, module=module))
         requirements = tmp / "requirements.txt"
         requirements.write_text(REQUIREMENTS)
+        # FMU state: the lifecycle snapshots and restores everything, as in FMI 2.0
         fmu = Path(Fmu3Builder.build_FMU(entry, dest=dest,
                                          project_files=[tmp / package, requirements],
-                                         needsExecutionTool=False))
+                                         needsExecutionTool=False, canGetAndSetFMUState=True,
+                                         canSerializeFMUState=True))
+        # our own FMI 3.0 layer replaces pythonfmu3's x86_64-linux binary
+        install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native", fmi=3),
+                         {RECORD_NAME: record} if record is not None else None, fmi=3)
         normalize_archive(fmu)
     return fmu
 
@@ -300,12 +310,17 @@ def readme_with_tables(text: str) -> str:
     return text
 
 
-def build_all(dest: Path = DEFAULT_DEST, names=None, record_python: bool = True) -> list[Path]:
-    """Build the FMUs; record_python: store this interpreter in them (the zero-set-up Python
-    of C hosts on this machine; its paths are the only machine-specific bytes of the FMUs)."""
+def build_all(dest: Path = DEFAULT_DEST, names=None, record_python: bool = True,
+              fmi3: bool = False) -> list[Path]:
+    """Build the FMUs (``fmi3``: the FMI 3.0 variants, into dest/fmi3/); record_python: store
+    this interpreter in them (the zero-set-up Python of C hosts on this machine; its paths are
+    the only machine-specific bytes of the FMUs)."""
     record = python_record(sys.executable, tuple(requirement_names())) if record_python else None
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:
-        wrapper = compile_wrapper(Path(tmp))
+        wrapper = compile_wrapper(Path(tmp), fmi=3 if fmi3 else 2)
+        if fmi3:
+            return [build_fmi3(name, dest / FMI3_SUBDIR, wrapper=wrapper, record=record)
+                    for name in (names or MODELS_FMI3)]
         return [build_fmu(name, dest, wrapper, record) for name in (names or MODELS)]
 
 
@@ -329,8 +344,8 @@ def main(argv=None) -> int:
         if missing:
             parser.error(f"no FMI 3.0 variant of {', '.join(missing)}: there are "
                          f"{', '.join(MODELS_FMI3)}")
-        for name in args.models or MODELS_FMI3:
-            print(f"built {build_fmi3(name, args.dest / FMI3_SUBDIR)}")
+        for fmu in build_all(args.dest, args.models or None, not args.no_python_record, fmi3=True):
+            print(f"built {fmu}")
         return 0
     if args.readme:
         README.write_text(readme_with_tables(README.read_text()))

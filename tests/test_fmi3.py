@@ -1,9 +1,11 @@
 """The FMI 3.0 variants (pythonfmu3) against the FMI 2.0 FMUs, run through fmpy.
 
-Both are built from the same variable tables and model mixins; what the FMI 3.0
-adapter changes is the interface's shape (arrays instead of structured scalars),
-the independent variable ``time`` and the statuses pythonfmu3's native layer can
-return. The results must be the same to the bit.
+Both are built from the same variable tables and model mixins and run on our own
+native layers (rigidfmu_fmi2.c, rigidfmu_fmi3.c); what the FMI 3.0 adapter changes
+is the interface's shape (arrays instead of structured scalars) and the
+independent variable ``time``. The results and the refusals must be the same.
+tests/test_fmi3_native.py has the FMI 3.0 layer's own guarantees (FMU state,
+reset, instances side by side, a C host).
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from scenarios import harness
 from scenarios.harness import instantiate
 
 ROOT = Path(__file__).resolve().parents[1]
-FMI3_ERROR, FMI3_FATAL = 3, 4
+FMI3_ERROR = 3
 # (parameters, stop time, output interval) of the FMI 2.0 vs 3.0 comparison runs
 RUNS = {
     "Satellite": ({"m0": 0.1}, 5.0, 0.1),
@@ -149,11 +151,13 @@ def test_fmi3_fmu_validates_and_mirrors_the_fmi2_interface(fmi3_dir, fmu2, name)
     de2, de3 = md2.defaultExperiment, md3.defaultExperiment
     assert [float(getattr(de3, a)) for a in ("startTime", "stopTime", "stepSize", "tolerance")] == \
            [float(getattr(de2, a)) for a in ("startTime", "stopTime", "stepSize", "tolerance")]
-    # pythonfmu3's own native layer, unchanged
+    # our FMI 3.0 layer instead of pythonfmu3's, with FMU state
+    assert cs.canGetAndSetFMUstate and cs.canSerializeFMUstate
     import pythonfmu3
     stock = Path(pythonfmu3.__file__).parent / "resources/binaries/x86_64-linux/libpythonfmu-export.so"
     with zipfile.ZipFile(fmu3) as z:
-        assert z.read(f"binaries/x86_64-linux/{name}.so") == stock.read_bytes()
+        ours = z.read(f"binaries/x86_64-linux/{name}.so")
+        assert ours != stock.read_bytes() and b"Fmi3SlaveBase" in ours  # our layer's base name
 
 
 @pytest.mark.parametrize("name, fine", [("Satellite", False), ("Spinner", False), ("Satellite", True),
@@ -200,29 +204,40 @@ def test_bad_parameters_and_inputs_are_refused_with_the_fmi2_messages(fmi3_dir, 
     status3, text3 = refused3(fmu3, {"m": -1.0})
     message = "m = -1.0 is invalid: valid range is > 0 kg"
     assert message in text2 and message in text3
-    # pythonfmu3's native layer makes any exception in fmi3ExitInitializationMode fatal
-    assert status2 == 3 and status3 == FMI3_FATAL
+    # fmi3Error, as in FMI 2.0 (pythonfmu3's own layer made every exception fmi3Fatal)
+    assert status2 == status3 == FMI3_ERROR
     status, text = refused3(fmu3, {"corner": [1, 0, 1]})
-    assert status == FMI3_FATAL and "corner[2] = 0 is invalid: valid range is -1 or 1" in text
+    assert status == FMI3_ERROR and "corner[2] = 0 is invalid: valid range is -1 or 1" in text
     status, text = refused3(fmu3, {"inertia_from_geometry": False,
                                    "J_body": [1.0, 0.1, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, 1.0]})
-    assert status == FMI3_FATAL and "J_body[1,2] = 0.1 but J_body[2,1] = 0.2" in text
+    assert status == FMI3_ERROR and "J_body[1,2] = 0.1 but J_body[2,1] = 0.2" in text
 
-    # a refusal in fmi3DoStep is fmi3Error with the message logged
+    # a refusal in fmi3DoStep is fmi3Error with the message logged (debug logging is off)
     inst, vr, unzipdir, log = instance3(fmu3)
     try:
         inst.enterInitializationMode(startTime=0.0)
         inst.exitInitializationMode()
         inst.doStep(0.0, 0.1)
+        # a bad argument: refused by the native layer, the model untouched
+        with pytest.raises(FMICallException) as exc:
+            inst.doStep(0.1, -0.1)
+        assert exc.value.status == FMI3_ERROR
+        assert log[-1] == (FMI3_ERROR, "fmi3DoStep: communicationStepSize must be positive and "
+                                       "finite (got -0.1)")
         inst.setFloat64([vr["F_ext"]], [float("inf"), 0.0, 0.0])
         with pytest.raises(FMICallException) as exc:
             inst.doStep(0.1, 0.1)
         assert exc.value.status == FMI3_ERROR
         assert log[-1] == (FMI3_ERROR, "F_ext[1] = inf is invalid: valid range is finite N")
+        # a fixed parameter after initialisation: fmi3Error from fmi3SetFloat64, with the reason
+        inst.reset()
+        inst.enterInitializationMode(startTime=0.0)
+        inst.exitInitializationMode()
         with pytest.raises(FMICallException) as exc:
-            inst.doStep(0.1, -0.1)
+            inst.setFloat64([vr["m"]], [2.0])
         assert exc.value.status == FMI3_ERROR
-        assert "communicationStepSize = -0.1 is invalid" in log[-1][1]
+        assert log[-1] == (FMI3_ERROR, "m is a fixed parameter: it can only be set before "
+                                       "fmi3ExitInitializationMode")
     finally:
         inst.freeInstance()
         shutil.rmtree(unzipdir, ignore_errors=True)
@@ -250,7 +265,7 @@ from fmpy.fmi3 import FMU3Slave
 fmu, n = sys.argv[1], int(sys.argv[2])
 md = read_model_description(fmu)
 unzipdir = extract(fmu)
-fatal = 0
+errors = fatal = 0
 for _ in range(n):
     inst = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="Satellite",
                      instanceName="i")
@@ -259,28 +274,30 @@ for _ in range(n):
         simulate_fmu(unzipdir, stop_time=0.2, output_interval=0.1, start_values={"m": -1.0},
                      model_description=md, fmu_instance=inst)
     except FMICallException as exc:
+        errors += exc.status == 3
         fatal += exc.status == 4
     inst.freeInstance()
     gc.collect()
 alive = [o for o in gc.get_objects() if type(o).__name__ == "Satellite" and hasattr(o, "log_queue")]
-print(fatal, len(alive))
+print(errors, fatal, len(alive))
 shutil.rmtree(unzipdir, ignore_errors=True)
 '''
 
 
 def test_repeated_refusals_neither_crash_nor_leak(fmi3_dir):
-    # pythonfmu3 0.3.4's native layer releases the instance twice after an exception; without
-    # the compensation in rigidfmu.fmi3.slave this process segfaults within ten refusals
+    # pythonfmu3 0.3.4's native layer released the instance twice after an exception: that
+    # process segfaulted within ten refusals. Ours: 40 fmi3Errors, no fatal, nothing kept alive
     run = subprocess.run([sys.executable, "-c", REFUSALS, str(fmi3_dir / "Satellite.fmu"), "40"],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
-    assert run.stdout.split() == ["40", "0"]
+    assert run.stdout.split() == ["40", "0", "0"]
 
 
 def test_both_fmi_versions_discard_a_too_long_step_the_same_way(fmi3_dir, spin):
     """The step budget is the shared lifecycle's: a communication step that needs more internal
     steps than one doStep may take is discarded before any work, with the same estimate and the
-    same longest acceptable step in FMI 2.0 and 3.0; a shorter step then continues both alike."""
+    same longest acceptable step in FMI 2.0 and 3.0; restored, a shorter step then continues
+    both alike."""
     start, dt, huge = {"integrator": 1, "omega0": 20.0, "theta0": 1.2}, 0.1, 1e6
     with harness.listening() as log2:
         inst2 = spin.start(spin.new("budget"), start)
@@ -302,20 +319,23 @@ def test_both_fmi_versions_discard_a_too_long_step_the_same_way(fmi3_dir, spin):
         inst3.setFloat64([vr["omega0"], vr["theta0"]], [20.0, 1.2])
         inst3.exitInitializationMode()
         inst3.doStep(0.0, dt)
+        saved3 = inst3.getFMUState()
         with pytest.raises(FMICallException) as exc3:
             inst3.doStep(dt, huge)
         message3 = log3[-1]
-        inst3.doStep(dt, dt)                            # nothing was computed: retry shorter
+        inst3.setFMUState(saved3)
+        inst3.doStep(dt, dt)
         omega3 = list(inst3.getFloat64([vr["omega"]], nValues=3))
+        inst3.freeFMUState(saved3)
     finally:
         inst3.freeInstance()
         shutil.rmtree(unzipdir, ignore_errors=True)
 
     assert exc2.value.status == exc3.value.status == 2             # fmi2Discard, fmi3Discard
     assert message3[0] == 2
-    head2, _, tail2 = message2.partition("nothing was computed: ")
-    head3, _, tail3 = message3[1].partition("nothing was computed: ")
-    assert "needs about" in head2 and head3 == head2.replace("fmi2", "fmi3")
+    assert "needs about" in message2
+    assert message3[1] == message2.replace("fmi2", "fmi3").replace("SetFMUstate", "SetFMUState")
+    tail2, tail3 = (m.partition("nothing was computed: ")[2] for m in (message2, message3[1]))
     longest = [re.search(r"communication steps of at most (\S+) s", t).group(1) for t in (tail2, tail3)]
     assert longest[0] == longest[1] and 0.0 < float(longest[0]) < huge
     assert omega3 == omega2

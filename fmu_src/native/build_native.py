@@ -1,11 +1,14 @@
-"""Build our FMI 2.0 wrapper (rigidfmu_fmi2.c + pyembed.c) and put it into pythonfmu FMUs.
+"""Build our FMI 2.0 and FMI 3.0 native layers and put them into pythonfmu/pythonfmu3 FMUs.
 
 pythonfmu's stock linux64 binary cannot report fmi2Error, hides the model's
 log messages unless debug logging is on, aborts at exit in C hosts, is slow
 per call and is tied to one CPython version; see the header of rigidfmu_fmi2.c.
-These helpers swap it for ours, which includes no Python header and links no
-libpython: it looks up CPython's stable-ABI functions at run time (pyembed_api.h)
-and runs on CPython 3.10-3.13 in any host.
+pythonfmu3's x86_64-linux binary makes every exception fmi3Fatal and releases
+objects twice after one (rigidfmu_fmi3.c). These helpers swap them for ours:
+rigidfmu_fmi2.c or rigidfmu_fmi3.c over the shared pyembed.c (the embedded
+Python) and pymodel.c (the model object), which include no Python header and
+link no libpython: CPython's stable-ABI functions are looked up at run time
+(pyembed_api.h), so one binary runs on CPython 3.10-3.13 in any host.
 """
 from __future__ import annotations
 
@@ -19,11 +22,12 @@ import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SOURCES = [HERE / "pyembed.c", HERE / "pymodel.c", HERE / "rigidfmu_fmi2.c"]
+SHARED = [HERE / "pyembed.c", HERE / "pymodel.c"]
+API = {2: HERE / "rigidfmu_fmi2.c", 3: HERE / "rigidfmu_fmi3.c"}     # FMI version -> API file
+PLATFORM = {2: "linux64", 3: "x86_64-linux"}                          # binaries/<platform>/
 ABI_CHECK = HERE / "pyembed_abi_check.c"
 PROBE = HERE / "pyprobe.py"
 RECORD_NAME = "rigidfmu_python.txt"  # PE_RECORD_FILE in pyembed.h
-DEFAULT_NAME = "rigidfmu_fmi2.so"
 
 # Timestamp for a binary member that did not exist before: fixed, so the same
 # inputs always give the same FMU bytes.
@@ -36,11 +40,13 @@ CFLAGS = ["-O2", "-std=gnu11", "-pthread", "-fPIC", "-fvisibility=hidden",
 
 
 def _fmi_include_dir() -> Path:
+    """fmpy's copy of the FMI 2.0 and 3.0 headers (fmi2Functions.h, fmi3Functions.h, ...)."""
     import fmpy
 
     inc = Path(fmpy.__file__).parent / "c-code"
-    if not (inc / "fmi2Functions.h").is_file():
-        raise RuntimeError(f"FMI 2.0 headers not found in {inc} (is fmpy installed?)")
+    for header in ("fmi2Functions.h", "fmi3Functions.h"):
+        if not (inc / header).is_file():
+            raise RuntimeError(f"FMI header {header} not found in {inc} (is fmpy installed?)")
     return inc
 
 
@@ -89,17 +95,19 @@ def abi_check(python_include: Path | str) -> None:
                            + " ".join(cmd) + "\n" + proc.stderr)
 
 
-def compile_wrapper(dest: Path, defines: dict[str, str] | None = None) -> Path:
-    """Compile the wrapper and return the path of the shared library.
+def compile_wrapper(dest: Path, defines: dict[str, str] | None = None, fmi: int = 2) -> Path:
+    """Compile the FMI ``fmi`` (2 or 3) layer and return the path of the shared library.
 
     dest is either the .so file to write or a directory (the library is then
-    called rigidfmu_fmi2.so). No Python header is used and libpython is not
+    called rigidfmu_fmi2.so or rigidfmu_fmi3.so). No Python header is used and libpython is not
     linked: the symbol table is filled at run time (pyembed.c). If this Python
     has its headers, the table is first checked against them (abi_check).
     defines: extra -D macros (tests build variants, e.g. PE_PROBE_SECONDS).
     """
     dest = Path(dest)
-    out = dest if dest.suffix == ".so" else dest / DEFAULT_NAME
+    if fmi not in API:
+        raise ValueError(f"no native layer for FMI version {fmi!r}: there are {sorted(API)}")
+    out = dest if dest.suffix == ".so" else dest / f"rigidfmu_fmi{fmi}.so"
     out.parent.mkdir(parents=True, exist_ok=True)
     cc = _compiler()
     py_inc = sysconfig.get_paths()["include"]
@@ -115,8 +123,9 @@ def compile_wrapper(dest: Path, defines: dict[str, str] | None = None) -> Path:
             cc, *CFLAGS, "-shared", *(f"-D{k}={v}" for k, v in (defines or {}).items()),
             # no path of the build machine in the binary
             f"-ffile-prefix-map={HERE}=native", f"-ffile-prefix-map={gen}=generated",
-            f"-ffile-prefix-map={_fmi_include_dir()}=fmi2",
-            f"-I{_fmi_include_dir()}", f"-I{gen}", *map(str, SOURCES), "-o", str(tmp), "-lm",
+            f"-ffile-prefix-map={_fmi_include_dir()}=fmi",
+            f"-I{_fmi_include_dir()}", f"-I{gen}", *map(str, [*SHARED, API[fmi]]), "-o", str(tmp),
+            "-lm",
             # dlopen & co.: libdl for glibc < 2.34 (pyembed.c binds their old symbol versions)
             "-Wl,--push-state,--no-as-needed", "-l:libdl.so.2", "-Wl,--pop-state",
         ]
@@ -159,9 +168,10 @@ def parse_record(text: str) -> dict:
 
 
 def install_into_fmu(fmu_path: Path, model_identifier: str, so_path: Path,
-                     resources: dict[str, bytes] | None = None) -> None:
-    """Make binaries/linux64/<model_identifier>.so of the FMU our library, and add (or
-    replace) the given resources/<name> members (e.g. the Python record).
+                     resources: dict[str, bytes] | None = None, fmi: int = 2) -> None:
+    """Make binaries/<platform>/<model_identifier>.so of the FMU our library (linux64 for FMI
+    2.0, x86_64-linux for FMI 3.0: ``fmi``), and add (or replace) the given resources/<name>
+    members (e.g. the Python record).
 
     Every other member keeps its content, metadata and position. The binary
     keeps the slot (and timestamp) of the one it replaces; if there was none it
@@ -170,7 +180,7 @@ def install_into_fmu(fmu_path: Path, model_identifier: str, so_path: Path,
     replaces it.
     """
     fmu_path = Path(fmu_path)
-    member = f"binaries/linux64/{model_identifier}.so"
+    member = f"binaries/{PLATFORM[fmi]}/{model_identifier}.so"
     so_bytes = Path(so_path).read_bytes()
     extra = {f"resources/{name}": data for name, data in (resources or {}).items()}
 

@@ -60,7 +60,8 @@ class TableLifecycle:
     RETRY_UNCHANGED = "restore an FMU state ({fmi}SetFMUstate) and use"
     RETRY_AFTER_HALF_WAY = "restore an FMU state saved before the step ({fmi}SetFMUstate) and use"
     RECOVER = "restore an FMU state saved before it ({fmi}SetFMUstate) or reset the FMU"
-    # the FMI function that deserialises an FMU state, as its FMI version spells it
+    # the FMI functions that restore and deserialise an FMU state, as its FMI version spells them
+    SET_STATE_CALL = "{fmi}SetFMUstate"
     DESERIALIZE_CALL = "{fmi}DeSerializeFMUstate"
 
     def _init_lifecycle(self):
@@ -363,7 +364,7 @@ class TableLifecycle:
                 "values": values, "dyn": None if self.dyn is None else self.dyn.get_state()}
 
     def _set_fmu_state(self, state):
-        name, fn = type(self).__name__, f"{self.FMI}SetFMUstate"
+        name, fn = type(self).__name__, self.SET_STATE_CALL.format(fmi=self.FMI)
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise FmuError(f"{fn}: not an FMU state of the {name} FMU")
         if state.get("model") != name:

@@ -12,20 +12,18 @@ What differs from FMI 2.0:
   tensor that is symmetric to round-off (|J_ij - J_ji| <= 1e-12 max|J|) exactly symmetric;
   any other is refused at fmi3ExitInitializationMode, naming both entries.
 - the independent variable ``time`` (value reference 0) is declared, as FMI 3.0 requires.
-- pythonfmu3 0.3.4's native layer (which we do not replace) turns every Python exception
-  into fmi3Fatal: a refusal in fmi3ExitInitializationMode (or a refused fmi3Set*) is therefore
-  fmi3Fatal, with our message; a refusal in fmi3DoStep is returned as fmi3Error and logged, a
-  step beyond the step budget as fmi3Discard, exactly as in FMI 2.0 (the shared lifecycle).
-  That layer also releases its references to the slave class, the instance and its log
-  queue twice after an exception (see :func:`_native_entry`); we compensate.
-- pythonfmu3 0.3.4 passes neither the tolerance nor the start time of
-  fmi3EnterInitializationMode to Python: the model runs at DEFAULT_TOLERANCE, and the
-  first fmi3DoStep's currentCommunicationPoint is taken as the start time.
+
+The FMUs run on our own FMI 3.0 native layer (``fmu_src/native/rigidfmu_fmi3.c``), not on
+pythonfmu3's binary; it calls this class the way pythonfmu3's binary does, and more:
+
+- a refusal (``FmuError``, its ``fmi_status``) is fmi3Error -- or fmi3Discard for a step beyond
+  the step budget -- with its message in the log, wherever it happens (fmi3Set*,
+  fmi3ExitInitializationMode, fmi3DoStep), exactly as in FMI 2.0 (the shared lifecycle);
+- fmi3EnterInitializationMode passes its start time and tolerance on (``setup_experiment``);
+- FMU state: fmi3GetFMUState/SetFMUState/FreeFMUState and its serialisation, the lifecycle's.
 """
 from __future__ import annotations
 
-import ctypes
-import functools
 import math
 
 import numpy as np
@@ -41,46 +39,6 @@ from ..fmi.table import DIMS, UNITS, Var, scalar_name
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
 SYMMETRY_RTOL = 1e-12
-
-
-_incref = ctypes.pythonapi.Py_IncRef
-_incref.argtypes = [ctypes.py_object]
-_incref.restype = None
-
-# the Fmi3SlaveBase methods pythonfmu3's native layer calls (besides the constructor)
-NATIVE_ENTRIES = ("enter_initialization_mode", "exit_initialization_mode", "do_step", "terminate",
-                  "get_float64", "get_int32", "get_int64", "get_uint64", "get_boolean",
-                  "get_string", "set_float64", "set_int32", "set_int64", "set_uint64",
-                  "set_boolean", "set_string")
-
-
-def _native_entry(method):
-    """Wrap a method the native layer calls, for an exception that reaches it.
-
-    pythonfmu3 0.3.4's PySlaveInstance::handle_py_exception calls cleanPyObject(), which
-    Py_XDECREFs the slave class, the instance and its log queue without clearing the
-    pointers, and fmi3FreeInstance's destructor calls cleanPyObject() again: each exception
-    releases those three references once more than the native layer holds, which frees the
-    instance under the host and crashes the process a few refusals later. An exception on its
-    way out therefore gives each of the three one reference for that extra release. (Should a
-    later pythonfmu3 clear the pointers, this costs one leaked instance per exception.)"""
-    @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
-        try:
-            return method(self, *args, **kwargs)
-        except BaseException:
-            for obj in (type(self), self, self.log_queue):
-                _incref(obj)
-            raise
-    return wrapper
-
-
-class FmuRefusal(FmuError):
-    """An FmuError raised through pythonfmu3's native layer, which logs ``repr(exception)``:
-    the repr is the plain message."""
-
-    def __repr__(self):
-        return str(self)
 
 
 def element_names(var: Var):
@@ -101,20 +59,15 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     """FMI 3.0 co-simulation adapter of a model mixin's ``VARIABLES`` and hooks."""
     VARIABLES: tuple[Var, ...] = ()
     FMI = "fmi3"
-    # the step budget is the lifecycle's, as in FMI 2.0; these FMUs cannot restore FMU states
-    # (pythonfmu3), but a step discarded before any work leaves the FMU where it was
-    RETRY_UNCHANGED = "retry from this point with"
-    RETRY_AFTER_HALF_WAY = "instantiate the FMU again (it cannot restore FMU states) and use"
-    RECOVER = "instantiate the FMU again (it cannot restore FMU states)"
+    # the lifecycle's advice and messages, with FMI 3.0's spelling of the FMU-state calls
+    RETRY_UNCHANGED = "restore an FMU state (fmi3SetFMUState) and use"
+    RETRY_AFTER_HALF_WAY = "restore an FMU state saved before the step (fmi3SetFMUState) and use"
+    RECOVER = "restore an FMU state saved before it (fmi3SetFMUState) or reset the FMU"
+    SET_STATE_CALL = "fmi3SetFMUState"
+    DESERIALIZE_CALL = "fmi3DeserializeFMUState"
     AUTHOR = "rigid-body FMU team"
     LICENSE = "MIT"
     VERSION = __version__
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        for name in NATIVE_ENTRIES:          # a subclass's own overrides need the wrapper too
-            if name in cls.__dict__:
-                setattr(cls, name, _native_entry(cls.__dict__[name]))
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -123,7 +76,6 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
         self.description = getattr(type(self), "description", None)
         experiment = getattr(type(self), "EXPERIMENT", None)
         self.default_experiment = DefaultExperiment(**experiment) if experiment else None
-        self.stepped = False
         self._rows = {element: (var, idx) for var in self.VARIABLES
                       for element, idx in element_names(var)}
         self._init_lifecycle()
@@ -144,7 +96,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     # --- registration ---------------------------------------------------------------------
     def _refuse_setting(self, name, causality):
         def setter(_value):
-            raise FmuRefusal(f"{name} is {'an' if causality[0] in 'aeiou' else 'a'} {causality}: "
+            raise FmuError(f"{name} is {'an' if causality[0] in 'aeiou' else 'a'} {causality}: "
                              f"only parameters and inputs can be set")
         return setter
 
@@ -174,7 +126,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
 
             def setter(value):
                 if var.causality == "parameter" and self.initialized:
-                    raise FmuRefusal(f"{name} is a fixed parameter: it can only be set before "
+                    raise FmuError(f"{name} is a fixed parameter: it can only be set before "
                                      f"fmi3ExitInitializationMode")
                 self._inputs_dirty = True
                 if not dims:
@@ -217,36 +169,14 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                             f"{a[j, i].item()!r}; valid: {var.name}[i,j] = {var.name}[j,i]")
 
     # --- FMI calls ------------------------------------------------------------------------
+    # setup_experiment (called by fmi3EnterInitializationMode) comes from TableLifecycle
     def exit_initialization_mode(self):
-        try:
-            self._initialize()
-        except FmuError as exc:
-            raise FmuRefusal(str(exc)) from None
-
-    def _adopt_start_time(self, current_time):
-        """pythonfmu3 0.3.4 does not pass fmi3EnterInitializationMode's startTime to Python, so
-        the model started at 0: a first step from elsewhere restarts it there (the models are
-        autonomous: the same initial state, only the clock differs)."""
-        if self.stepped or current_time == self.time or not math.isfinite(current_time):
-            return
-        self.time = float(current_time)
-        self._behind, self._dense = False, None
-        try:
-            self.start(self.time, self.tolerance)
-        except ValueError as exc:
-            raise FmuError(str(exc)) from None
-        self.update_outputs()
+        self._initialize()
 
     def do_step(self, current_time, step_size):
-        try:
-            self._require_initialized()
-            self._adopt_start_time(current_time)
-            self._step(current_time, step_size)
-        except FmuError as exc:
-            status = Fmi3Status(exc.fmi_status)
-            self.log(str(exc), status=status)
-            return Fmi3StepResult(status=status)
-        self.stepped = True
+        # a refusal raises FmuError/FmuDiscard: the native layer returns its fmi_status and
+        # logs its message
+        self._step(current_time, step_size)
         return Fmi3StepResult()
 
     def log_warning(self, msg: str):
@@ -273,7 +203,3 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                     element.set(bound, repr(float(value)) if var.type == "Real" else str(int(value)))
         return root
 
-
-for _name in NATIVE_ENTRIES:
-    setattr(TableSlave3, _name, _native_entry(getattr(TableSlave3, _name)))
-del _name
