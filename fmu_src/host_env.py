@@ -151,15 +151,17 @@ def fmi_headers() -> Path:
     return inc
 
 
-def compile_c_host(dest: Path) -> Path:
-    """Compile tests/c_host/fmu_run.c into dest (a folder); returns the program."""
+def compile_c_host(dest: Path, fmi: int = 2) -> Path:
+    """Compile the C host of FMI version ``fmi`` (tests/c_host/fmu_run.c, or fmu_run3.c for
+    FMI 3.0) into dest (a folder); returns the program."""
     cc = os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:
         raise HostEnvError(f"C compiler '{cc}' not found")
-    if not C_HOST.is_file():
-        raise HostEnvError(f"{C_HOST} is missing (--check needs the project's sources)")
-    exe = Path(dest) / "fmu_run"
-    cmd = [cc, "-O2", "-std=gnu11", "-Wall", f"-I{fmi_headers()}", str(C_HOST), "-o", str(exe),
+    source = C_HOST if fmi == 2 else C_HOST.with_name("fmu_run3.c")
+    if not source.is_file():
+        raise HostEnvError(f"{source} is missing (--check needs the project's sources)")
+    exe = Path(dest) / source.stem
+    cmd = [cc, "-O2", "-std=gnu11", "-Wall", f"-I{fmi_headers()}", str(source), "-o", str(exe),
            "-ldl", "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
