@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import subprocess
 import sys
 import zipfile
 from pathlib import Path
@@ -21,77 +20,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fmi3_host import FMI3_RUN, ISOLATED, Fmu3, fmpy_jobs, host_env, host_rows, run_process
 from scenarios import harness
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
-import host_env  # noqa: E402
-
-FMI3_RUN = Path(__file__).resolve().parent / "fmi3_run.py"
 FMI3_HEADERS = Path(host_env.fmi_headers())
-ISOLATED = {"PATH": "/usr/bin:/bin"}   # a C host's environment: nothing of Python
 CASES = {"Satellite": {"m0": 0.1}, "Spinner": {"omega0": 12.566}}
 # the Lie-group Runge-Kutta of the spinner: internal steps, so a step budget to run out of
 RK_SPINNER = {"integrator": 1, "omega0": 20.0, "theta0": 1.2}
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
-
-
-def _run(args, env=None, timeout=300):
-    return subprocess.run([str(a) for a in args], capture_output=True, text=True, env=env,
-                          timeout=timeout)
-
-
-def fmpy_jobs(jobs: list[dict], python=sys.executable) -> dict:
-    """tests/fmi3_run.py's results for the jobs, in a fresh process of `python`."""
-    proc = _run([python, FMI3_RUN, json.dumps(jobs)], env=host_env.host_process_env({}), timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
-def host_rows(stdout: str, model: str, tag: str | None = None) -> list[list[str]]:
-    """The C host's `out <id> <tag> <t> <values...>` lines of one model as Python hex floats."""
-    return [[float.fromhex(x).hex() for x in p[3:]]
-            for p in (line.split() for line in stdout.splitlines())
-            if p[:2] == ["out", model] and (tag is None or p[2] == tag)]
-
-
-class Fmu3:
-    """An FMI 3.0 FMU extracted for the C host, with the host arguments of its experiment."""
-
-    def __init__(self, fmu: Path, dest: Path):
-        from fmpy import read_model_description
-
-        self.fmu = fmu
-        self.name = fmu.stem
-        with zipfile.ZipFile(fmu) as z:
-            z.extractall(dest)
-        self.dir = dest
-        md = read_model_description(fmu)
-        self.vars = {v.name: v for v in md.modelVariables}
-        self.tol = float(md.defaultExperiment.tolerance)
-        outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Float64"]
-        self.out = ",".join(f"{v.valueReference}:{_size(v)}" for v in outs)
-
-    def args(self, start: dict, steps: int, h: float, *extra) -> list:
-        """Options and folder for `steps` steps of `h` from 0 with the default tolerance."""
-        out = [*extra, "--steps", steps, "--h", repr(h), "--tol", repr(self.tol),
-               "--stop", repr(steps * h), "--out", self.out]
-        for name, value in start.items():
-            v = self.vars[name]
-            out += ["--seti" if v.type == "Int32" else "--set", f"{v.valueReference}={value!r}"]
-        return [*out, self.dir]
-
-    def job(self, kind: str, start: dict, steps: int, h: float, **more) -> dict:
-        return {"kind": kind, "fmu": str(self.fmu), "start": start, "steps": steps, "h": h,
-                "tol": self.tol, **more}
-
-
-def _size(v) -> int:
-    n = 1
-    for d in v.dimensions or []:
-        n *= int(d.start)
-    return n
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +57,7 @@ def test_binary_is_ours_exports_the_fmi3_api_and_needs_no_python(fmi3_dir, tmp_p
         so = tmp_path / f"{name}.so"
         with zipfile.ZipFile(fmi3_dir / f"{name}.fmu") as z:
             so.write_bytes(z.read(f"binaries/x86_64-linux/{name}.so"))
-        dyn = _run(["readelf", "--dyn-syms", "-d", "-V", "-W", so]).stdout
+        dyn = run_process(["readelf", "--dyn-syms", "-d", "-V", "-W", so]).stdout
         exported = set(re.findall(r"FUNC +GLOBAL +DEFAULT +\d+ (\w+)", dyn))
         assert exported == declared, (sorted(declared - exported), sorted(exported - declared))
         assert "libpython" not in dyn and "PySlaveInstance" not in dyn
@@ -162,21 +99,21 @@ def test_fmpy_tolerance_and_start_time_reach_the_model(host3):
     a run from t = 1 s is the same run shifted (the models are autonomous)."""
     _, fmus = host3
     sat = fmus["Satellite"]
-    proc = _run([sys.executable, FMI3_RUN, json.dumps([sat.job("run", {}, 1, 0.1, tol=0.5)])],
+    proc = run_process([sys.executable, FMI3_RUN, json.dumps([sat.job("run", {}, 1, 0.1, tol=0.5)])],
                 env=host_env.host_process_env({}))
     assert proc.returncode != 0
     assert "fmi3EnterInitializationMode failed with status 3 (error)" in proc.stderr
     # the same refusal in the C host, with its message
     exe, _ = host3
-    c = _run([exe, "--expect", "3", *sat.args({}, 1, 0.1)[:-1], "--tol", "0.5", sat.dir],
+    c = run_process([exe, "--expect", "3", *sat.args({}, 1, 0.1)[:-1], "--tol", "0.5", sat.dir],
              env=ISOLATED)
     assert c.returncode == 0, c.stderr[-2000:]
     assert "refused Satellite fmi3EnterInitializationMode status=3" in c.stdout
     assert "[3 logStatusError] tolerance = 0.5 is invalid: valid range is 0 < tolerance <= 0.001" \
         in c.stderr
-    shifted = _run([exe, "--print", "all", "--t0", "1.0", *sat.args(CASES["Satellite"], 3, 0.1)],
+    shifted = run_process([exe, "--print", "all", "--t0", "1.0", *sat.args(CASES["Satellite"], 3, 0.1)],
                    env=ISOLATED)
-    plain = _run([exe, "--print", "all", *sat.args(CASES["Satellite"], 3, 0.1)], env=ISOLATED)
+    plain = run_process([exe, "--print", "all", *sat.args(CASES["Satellite"], 3, 0.1)], env=ISOLATED)
     assert shifted.returncode == plain.returncode == 0, shifted.stderr[-2000:]
     a, b = ([[float.fromhex(x) for x in r] for r in host_rows(p.stdout, "Satellite")]
             for p in (shifted, plain))
@@ -195,7 +132,7 @@ def test_c_host_with_no_set_up_gives_fmpys_numbers(host3, name):
     Python set-up."""
     exe, fmus = host3
     f = fmus[name]
-    proc = _run([exe, "--print", "all", *f.args(CASES[name], 100, 0.1)], env=ISOLATED)
+    proc = run_process([exe, "--print", "all", *f.args(CASES[name], 100, 0.1)], env=ISOLATED)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stderr == ""                    # nothing logged: every call returned fmi3OK
     run, sim = fmpy_jobs([f.job("run", CASES[name], 100, 0.1),
@@ -213,7 +150,7 @@ def test_c_host_fmu_state_reset_and_a_discarded_step(host3):
     it equals fmpy's run without any of it."""
     exe, fmus = host3
     spin = fmus["Spinner"]
-    proc = _run([exe, "--print", "all", *spin.args(RK_SPINNER, 10, 0.05, "--state", "5", "--reset",
+    proc = run_process([exe, "--print", "all", *spin.args(RK_SPINNER, 10, 0.05, "--state", "5", "--reset",
                                                    "--try-step", "2:1e6")], env=ISOLATED)
     assert proc.returncode == 0, proc.stderr[-3000:]
     run, = fmpy_jobs([spin.job("run", RK_SPINNER, 10, 0.05)])["results"]
@@ -235,7 +172,7 @@ def test_c_host_any_number_of_refusals_logged_without_debug_logging(host3):
     exe, fmus = host3
     sat = fmus["Satellite"]
     n = 25
-    proc = _run([exe, "--loops", n, "--keep", "--expect", "3", *sat.args({"m": -1.0}, 2, 0.1)],
+    proc = run_process([exe, "--loops", n, "--keep", "--expect", "3", *sat.args({"m": -1.0}, 2, 0.1)],
                 env=ISOLATED)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.count("refused Satellite fmi3ExitInitializationMode status=3") == n
@@ -243,7 +180,7 @@ def test_c_host_any_number_of_refusals_logged_without_debug_logging(host3):
     lines = proc.stderr.splitlines()
     assert lines == ["[3 logStatusError] m = -1.0 is invalid: valid range is > 0 kg"] * n
     # refusals and runs in one process: the interpreter and the library stay usable
-    mixed = _run([exe, "--loops", 5, "--expect", "3", *sat.args({"m": -1.0}, 2, 0.1),
+    mixed = run_process([exe, "--loops", 5, "--expect", "3", *sat.args({"m": -1.0}, 2, 0.1),
                   *sat.args(CASES["Satellite"], 2, 0.1)[:-1], "--expect", "0", sat.dir],
                  env=ISOLATED)
     assert mixed.returncode == 0, mixed.stderr[-3000:]
@@ -256,14 +193,14 @@ def test_c_host_instances_side_by_side(host3):
     exe, fmus = host3
     sat, spin = fmus["Satellite"], fmus["Spinner"]
     starts = [{"m0": 0.1}, {"m0": 0.3}]
-    together = _run([exe, "--together", *sat.args(starts[0], 20, 0.1), *sat.args(starts[1], 20, 0.1),
+    together = run_process([exe, "--together", *sat.args(starts[0], 20, 0.1), *sat.args(starts[1], 20, 0.1),
                      *spin.args(CASES["Spinner"], 20, 0.1)], env=ISOLATED)
     assert together.returncode == 0, together.stderr[-3000:]
     rows = host_rows(together.stdout, "Satellite")
-    alone = [host_rows(_run([exe, *sat.args(s, 20, 0.1)], env=ISOLATED).stdout, "Satellite")
+    alone = [host_rows(run_process([exe, *sat.args(s, 20, 0.1)], env=ISOLATED).stdout, "Satellite")
              for s in starts]
     assert rows == alone[0] + alone[1] and alone[0] != alone[1]
-    spin_alone = _run([exe, *spin.args(CASES["Spinner"], 20, 0.1)], env=ISOLATED)
+    spin_alone = run_process([exe, *spin.args(CASES["Spinner"], 20, 0.1)], env=ISOLATED)
     assert host_rows(together.stdout, "Spinner") == host_rows(spin_alone.stdout, "Spinner")
 
 
@@ -283,7 +220,7 @@ def test_c_host_100_load_unload_cycles_and_a_clean_exit(host3, how):
     args = [exe, *extra, "--loops", CYCLES]
     for name in CASES:
         args += fmus[name].args(CASES[name], 3, 0.001)
-    proc = _run(args, env=env)
+    proc = run_process(args, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"done loops={CYCLES} cycles={2 * CYCLES} unloaded={2 * CYCLES}" in proc.stdout
     ref = fmpy_jobs([fmus[n].job("cycles", CASES[n], 3, 0.001, n=3) for n in CASES])["results"]
@@ -304,7 +241,7 @@ def test_no_usable_python_is_refused_naming_what_was_tried(host3, tmp_path):
                              record.read_text(), flags=re.M))
     empty = tmp_path / "empty"
     empty.mkdir()
-    proc = _run([exe, "--steps", "1", d], env={"PATH": str(empty)})
+    proc = run_process([exe, "--steps", "1", d], env={"PATH": str(empty)})
     assert proc.returncode == 1
     assert "[3 logStatusError] fmi3InstantiateCoSimulation: no usable Python: the FMU runs its " \
            "model in CPython 3.10, 3.11, 3.12 or 3.13" in proc.stderr

@@ -437,3 +437,110 @@ def test_python_39_in_a_c_host_is_refused(python39, c_host):
         assert loaded.returncode == 1
         assert f"this process runs Python {facts['version']}" in loaded.stderr
         assert SUPPORTED in loaded.stderr
+
+
+# --------------------------------------------------------------------------- FMI 3.0
+# The FMI 3.0 FMUs, built on 3.11 with our FMI 3.0 layer: the same runs through fmpy's FMI 3.0
+# API in each Python (tests/fmi3_run.py) and in the FMI 3.0 C host with each one's libpython.
+
+@pytest.fixture(scope="module")
+def fmi3_host(tmp_path_factory):
+    from fmi3_host import Fmu3
+    from scenarios import harness
+
+    build = harness.build(tmp_path_factory.mktemp("versions fmi3"), fmi3=True, quiet=True)
+    tmp = tmp_path_factory.mktemp("versions c host3")
+    exe = host_env.compile_c_host(tmp, fmi=3)
+    return exe, {name: Fmu3(build / f"{name}.fmu", tmp / name) for name in CASES}
+
+
+def _fmi3_jobs(fmi3_host) -> list[dict]:
+    _, fmus = fmi3_host
+    jobs = []
+    for name, start in CASES.items():
+        f = fmus[name]
+        jobs += [f.job("run", start, STEPS, H), f.job("simulate", start, STEPS, H),
+                 f.job("state", start, 10, H), f.job("cycles", start, 3, CYCLE_H, n=CYCLES)]
+    return jobs
+
+
+@pytest.fixture(scope="module")
+def reference3(fmi3_host):
+    from fmi3_host import fmpy_jobs
+
+    ref = fmpy_jobs(_fmi3_jobs(fmi3_host))
+    assert ref["python"].startswith("3.11.")
+    return ref
+
+
+@pytest.mark.parametrize("minor", OTHER)
+def test_fmi3_fmpy_on_each_python_gives_the_311_outputs(minor, venvs, fmi3_host, reference3, capsys):
+    from fmi3_host import fmpy_jobs
+
+    run = fmpy_jobs(_fmi3_jobs(fmi3_host), python=_venv(venvs, minor))
+    assert run["python"].startswith(minor + ".")
+    same = run["numpy"] == reference3["numpy"]
+    worst = 0.0
+    for i, name in enumerate(CASES):
+        r_run, r_sim, r_state, r_cycles = run["results"][4 * i:4 * i + 4]
+        f_run, f_sim, _, f_cycles = reference3["results"][4 * i:4 * i + 4]
+        for what, a, b in (("run", r_run, f_run), ("simulate_fmu", r_sim, f_sim)):
+            worst = max(worst, _assert_same(a["rows"], b["rows"], same,
+                                            f"FMI 3.0 {name} {what} in fmpy on {minor}"))
+        assert r_sim["rows"] == r_run["rows"]
+        assert r_state["replay"] == r_state["other"] == r_state["rows"][6:]
+        assert len(r_cycles["distinct"]) == 1 and not r_cycles["still_mapped"]
+        _assert_same(r_cycles["distinct"], f_cycles["distinct"], same,
+                     f"FMI 3.0 {name} cycles in fmpy on {minor}")
+    with capsys.disabled():
+        print(f"\nFMI 3.0 in fmpy on Python {run['python']} (numpy {run['numpy']}): run and "
+              f"simulate_fmu {_agreement(same, worst)} to 3.11, FMU state, {CYCLES} load/unload "
+              f"cycles")
+
+
+@pytest.mark.parametrize("minor", OTHER)
+def test_fmi3_c_host_with_each_libpython_gives_the_311_outputs(minor, venvs, fmi3_host, reference3,
+                                                                capsys):
+    """The FMI 3.0 C host with RIGIDFMU_PYTHON=<that venv's python>, then dlopen()ing its
+    libpython itself; then CYCLES x load/unload of both FMUs."""
+    from fmi3_host import host_rows
+
+    python = _venv(venvs, minor)
+    facts = build_native.parse_record(build_native.python_record(python, ()).decode())
+    numpy_version = pythons.module_version(python, "numpy")
+    same = numpy_version == reference3["numpy"]
+    exe, fmus = fmi3_host
+    env = dict(ISOLATED, RIGIDFMU_PYTHON=str(python))
+    args = [a for name in CASES for a in fmus[name].args(CASES[name], STEPS, H)]
+    worst = 0.0
+    for how, extra in (("RIGIDFMU_PYTHON", []), ("host dlopen", ["--libpython", facts["libpython"]])):
+        proc = _run([exe, *extra, "--print", "all", *args], env=env)
+        assert proc.returncode == 0, f"{how}: {proc.stderr[-3000:]}"
+        for i, name in enumerate(CASES):
+            worst = max(worst, _assert_same(host_rows(proc.stdout, name),
+                                            reference3["results"][4 * i]["rows"], same,
+                                            f"FMI 3.0 {name} in the C host ({how}) on {minor}"))
+    cycles = [a for name in CASES for a in fmus[name].args(CASES[name], 3, CYCLE_H)]
+    loops = _run([exe, "--loops", CYCLES, *cycles], env=env)
+    assert loops.returncode == 0, loops.stderr[-3000:]
+    assert f"done loops={CYCLES} cycles={2 * CYCLES} unloaded={2 * CYCLES}" in loops.stdout
+    for i, name in enumerate(CASES):
+        rows = host_rows(loops.stdout, name)
+        assert len(rows) == CYCLES and len({tuple(r) for r in rows}) == 1
+        _assert_same(rows[:1], reference3["results"][4 * i + 3]["distinct"], same,
+                     f"FMI 3.0 {name} cycles in the C host on {minor}")
+    with capsys.disabled():
+        print(f"\nFMI 3.0 C host on libpython {facts['version']} (numpy {numpy_version}): "
+              f"{_agreement(same, worst)} to 3.11, loaded by the FMU and by the host; {CYCLES} x "
+              f"load/unload of both FMUs, exit 0")
+
+
+def test_fmi3_python_39_is_refused_at_instantiate(python39, fmi3_host):
+    """RIGIDFMU_PYTHON at 3.9: fmi3InstantiateCoSimulation refuses with fmi3Error naming the
+    versions, no crash."""
+    exe, fmus = fmi3_host
+    proc = _run([exe, "--steps", "1", fmus["Satellite"].dir],
+                env=dict(ISOLATED, RIGIDFMU_PYTHON=str(python39)))
+    assert proc.returncode == 1
+    assert "[3 logStatusError] fmi3InstantiateCoSimulation: cannot use RIGIDFMU_PYTHON=" in proc.stderr
+    assert f"is not supported (the FMU runs on {SUPPORTED})" in proc.stderr
