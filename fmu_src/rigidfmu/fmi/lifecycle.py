@@ -333,6 +333,22 @@ class TableLifecycle:
             f"t = {exc.t_reached!r} s; {self.RETRY_AFTER_HALF_WAY.format(fmi=fmi)} communication "
             f"steps {limit} {advice}{self.extreme_values_hint()}")
 
+    # --- value access -----------------------------------------------------------------------
+    def _access_error(self, fn: str, vrs, kind: str) -> FmuError:
+        """The refusal of an access to value references that do not exist or are not of the
+        type ``kind`` (the class name of the FMI package's variables: Real, Float64, ...);
+        ``self.vars`` is the adapter's {value reference: variable} (pythonfmu's and pythonfmu3's)."""
+        variables = self.vars
+        for vr in vrs:
+            var = variables.get(vr)
+            if var is None:
+                return FmuError(f"{fn}: valueReference {vr} does not exist (this FMU has 0 to "
+                                f"{len(variables) - 1})")
+            if type(var).__name__ != kind:
+                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is a "
+                                f"{type(var).__name__}, not a{'n' if kind[0] == 'I' else ''} {kind}")
+        return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
+
     # --- FMU state ------------------------------------------------------------------------
     # The whole state as plain JSON values: the clock, every variable of the table, the flags
     # and the physics core object's own snapshot (integrator state, step size, FSAL cache,

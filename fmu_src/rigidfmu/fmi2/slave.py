@@ -153,17 +153,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             pass
 
     # --- value access: a wrong value reference or type is the caller's error, not fatal -----
-    def _access_error(self, fn: str, vrs, kind: str) -> FmuError:
-        for vr in vrs:
-            var = self.vars.get(vr)
-            if var is None:
-                return FmuError(f"{fn}: valueReference {vr} does not exist (this FMU has 0 to "
-                                f"{len(self.vars) - 1})")
-            if type(var).__name__ != kind:
-                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is a "
-                                f"{type(var).__name__}, not a{'n' if kind[0] == 'I' else ''} {kind}")
-        return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
-
+    # (_access_error, the message of a wrong reference or type, is TableLifecycle's)
     def _get(self, fn: str, kind: str, read, vrs):
         self._refresh_initial_outputs()
         try:
