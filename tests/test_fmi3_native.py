@@ -247,3 +247,56 @@ def test_no_usable_python_is_refused_naming_what_was_tried(host3, tmp_path):
            "model in CPython 3.10, 3.11, 3.12 or 3.13" in proc.stderr
     assert "the Python that built this FMU (/nonexistent/bin/python): not found" in proc.stderr
     assert "fmi3InstantiateCoSimulation returned NULL" in proc.stderr
+
+
+ACCESS = r'''
+import json, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+fmu = sys.argv[1]
+md = read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+s = FMU3Slave(guid=md.guid, unzipDirectory=extract(fmu), modelIdentifier="Satellite", instanceName="x")
+log = []
+s.instantiate(logMessage=lambda env, status, category, message: log.append(message.decode()))
+calls = {"short array": lambda: s.setFloat64([vr["F_ext"]], [1.0]),
+         "unknown": lambda: s.setFloat64([99999], [1.0]),
+         "other type": lambda: s.getFloat64([vr["integrator"]]),
+         "nValues": lambda: s.getFloat64([vr["omega"]], nValues=1),
+         "Float32": lambda: s.getFloat32([vr["m"]])}
+out = {}
+for what, call in calls.items():
+    s.reset()
+    s.enterInitializationMode()
+    try:
+        call()
+        out[what] = "accepted"
+    except FMICallException as exc:
+        out[what] = [exc.status, log[-1]]
+s.reset()
+s.enterInitializationMode()
+s.setFloat64([vr["m"], vr["F_ext"]], [2.0, 0.0, 0.0, 0.0])      # all elements: accepted
+s.exitInitializationMode()
+out["m_total"] = s.getFloat64([vr["m_total"]])
+print(json.dumps(out))
+'''
+
+
+def test_wrong_references_types_and_counts_are_errors_with_the_reason(fmi3_dir):
+    """A value reference that does not exist or is of another type, too few values for an
+    array, an nValues that does not match, a type the FMU has no variables of: fmi3Error with
+    the reason (not fmi3Fatal); fmi3Reset then makes the instance usable again."""
+    proc = run_process([sys.executable, "-c", ACCESS, fmi3_dir / "Satellite.fmu"],
+                       env=host_env.host_process_env({}))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out.pop("m_total") == [2.0]      # m = 2 kg set with its array neighbour, m0 = 0
+    assert out == {
+        "short array": [3, "fmi3SetFloat64: F_ext takes 3 values, but nValues = 1"],
+        "unknown": [3, "fmi3SetFloat64: valueReference 99999 does not exist (this FMU has 0 to 33)"],
+        "other type": [3, "fmi3GetFloat64: valueReference 15 (integrator) is an Int32, not a "
+                          "Float64"],
+        "nValues": [3, "fmi3GetFloat64: the 1 value references hold 3 values, but nValues = 1"],
+        "Float32": [3, "fmi3GetFloat32: valueReference 1 is not a Float32 (this FMU has Float64, "
+                       "Int32, Boolean and String variables only)"]}

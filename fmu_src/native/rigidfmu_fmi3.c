@@ -837,8 +837,9 @@ static fmi3Status no_such_type(fmi3Instance inst, const char *fn, const char *ty
     if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
     if (nvr == 0) return fmi3OK;
     if (!vr) return arg_error(c, "%s: valueReferences is NULL but nValueReferences = %zu", fn, nvr);
-    return arg_error(c, "%s: value reference %u is not a %s variable (this FMU has Float64, Int32, "
-                     "Boolean and String variables only)", fn, vr[0], type);
+    return arg_error(c, "%s: valueReference %u is not a%s %s (this FMU has Float64, Int32, "
+                     "Boolean and String variables only)", fn, vr[0],
+                     strchr("AEIOU", type[0]) ? "n" : "", type);
 }
 
 #define NO_SUCH_GETTER(T)                                                                    \

@@ -41,6 +41,11 @@ STATE_FORMAT = 1
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
 
 
+def _article(word: str) -> str:
+    """'an Integer', 'a Real'."""
+    return f"{'an' if word[0] in 'AEIOU' else 'a'} {word}"
+
+
 class TableLifecycle:
     """Checks, hook calls, the step algorithm and the FMU state shared by both FMI adapters.
 
@@ -345,8 +350,8 @@ class TableLifecycle:
                 return FmuError(f"{fn}: valueReference {vr} does not exist (this FMU has 0 to "
                                 f"{len(variables) - 1})")
             if type(var).__name__ != kind:
-                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is a "
-                                f"{type(var).__name__}, not a{'n' if kind[0] == 'I' else ''} {kind}")
+                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is "
+                                f"{_article(type(var).__name__)}, not {_article(kind)}")
         return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
 
     # --- FMU state ------------------------------------------------------------------------

@@ -168,6 +168,63 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                             f"{a[i, j].item()!r} but {scalar_name(var, (j, i))} = "
                             f"{a[j, i].item()!r}; valid: {var.name}[i,j] = {var.name}[j,i]")
 
+    # --- value access: a wrong value reference, type or count is the caller's error ---------
+    def _sizes(self) -> dict:
+        """{value reference: number of values} (array elements; 1 for a scalar), once."""
+        sizes = self.__dict__.get("_sizes_cache")
+        if sizes is None:
+            sizes = self._sizes_cache = {vr: (v.size(self.vars) if hasattr(v, "size") else 1)
+                                         for vr, v in self.vars.items()}
+        return sizes
+
+    def _set3(self, fn: str, kind: str, write, vrs, values):
+        """pythonfmu3's setter ``write`` with the arguments checked first: a value reference of
+        another type, or values that do not fill the variables' elements (an array takes all
+        of its elements, row-major), is refused with fmi3Error and the reason."""
+        sizes = self._sizes()
+        try:
+            n = sum(sizes[vr] for vr in vrs)
+        except (KeyError, TypeError):
+            raise self._access_error(fn, vrs, kind) from None
+        if n != len(values):
+            names = ", ".join(self.vars[vr].name for vr in vrs)
+            raise FmuError(f"{fn}: {names} take{'s' if len(vrs) == 1 else ''} {n} value"
+                           f"{'s' if n != 1 else ''}, but nValues = {len(values)}")
+        try:
+            write(vrs, values)
+        except (KeyError, TypeError):
+            raise self._access_error(fn, vrs, kind) from None
+
+    def _get3(self, fn: str, kind: str, read, vrs):
+        try:
+            return read(vrs)
+        except (KeyError, TypeError):
+            raise self._access_error(fn, vrs, kind) from None
+
+    def get_float64(self, vrs):
+        return self._get3("fmi3GetFloat64", "Float64", super().get_float64, vrs)
+
+    def get_int32(self, vrs):
+        return self._get3("fmi3GetInt32", "Int32", super().get_int32, vrs)
+
+    def get_boolean(self, vrs):
+        return self._get3("fmi3GetBoolean", "Boolean", super().get_boolean, vrs)
+
+    def get_string(self, vrs):
+        return self._get3("fmi3GetString", "String", super().get_string, vrs)
+
+    def set_float64(self, vrs, values):
+        self._set3("fmi3SetFloat64", "Float64", super().set_float64, vrs, values)
+
+    def set_int32(self, vrs, values):
+        self._set3("fmi3SetInt32", "Int32", super().set_int32, vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set3("fmi3SetBoolean", "Boolean", super().set_boolean, vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set3("fmi3SetString", "String", super().set_string, vrs, values)
+
     # --- FMI calls ------------------------------------------------------------------------
     # setup_experiment (called by fmi3EnterInitializationMode) comes from TableLifecycle
     def exit_initialization_mode(self):
