@@ -24,6 +24,7 @@ the first that is CPython 3.10-3.13 with a shared libpython and numpy is loaded 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shlex
@@ -176,30 +177,52 @@ def real_outputs(model_description: Path) -> list[tuple[str, int]]:
             if v.get("causality") == "output" and v.find("Real") is not None]
 
 
+def float64_outputs(model_description: Path) -> list[tuple[str, int, list[str]]]:
+    """(name, value reference, its elements' names, row-major: R[1,1], R[1,2], ...) of an FMI
+    3.0 FMU's Float64 outputs."""
+    root = ET.parse(model_description).getroot()
+    out = []
+    for v in root.iter("Float64"):
+        if v.get("causality") == "output":
+            name = v.get("name")
+            dims = [range(1, int(d.get("start")) + 1) for d in v.iter("Dimension")]
+            elements = [f"{name}[{','.join(map(str, idx))}]" for idx in itertools.product(*dims)]
+            out.append((name, int(v.get("valueReference")), elements if dims else [name]))
+    return out
+
+
 def check(fmu: Path, env: dict[str, str] | None = None, libpython: Path | None = None,
           steps: int = 10, out=sys.stdout) -> int:
-    """Run `fmu` once in the C host with nothing of Python in its environment but `env`
-    (e.g. RIGIDFMU_PYTHON); libpython: the host dlopen()s it first. Returns the host's exit
-    status."""
+    """Run `fmu` (FMI 2.0 or 3.0) once in the C host of its FMI version with nothing of Python
+    in its environment but `env` (e.g. RIGIDFMU_PYTHON); libpython: the host dlopen()s it
+    first. Returns the host's exit status."""
     fmu = Path(fmu).resolve()
     env = env or {}
     with tempfile.TemporaryDirectory(prefix="rigidfmu_host_env_") as tmp:
         tmp = Path(tmp)
-        exe = compile_c_host(tmp)
         unzip = tmp / fmu.stem
         with zipfile.ZipFile(fmu) as z:
             z.extractall(unzip)
-        root = ET.parse(unzip / "modelDescription.xml").getroot()
+        md = unzip / "modelDescription.xml"
+        root = ET.parse(md).getroot()
+        fmi3 = root.get("fmiVersion", "").startswith("3.")
+        exe = compile_c_host(tmp, fmi=3 if fmi3 else 2)
         exp = root.find("DefaultExperiment")
         h = float(exp.get("stepSize", "0.1")) if exp is not None else 0.1
-        outputs = real_outputs(unzip / "modelDescription.xml")
+        if fmi3:
+            arrays = float64_outputs(md)
+            outputs = [(element, vr) for _, vr, elements in arrays for element in elements]
+            out_arg = ",".join(f"{vr}:{len(elements)}" for _, vr, elements in arrays)
+        else:
+            outputs = real_outputs(md)
+            out_arg = ",".join(str(vr) for _, vr in outputs)
         cmd = [str(exe), "--steps", str(steps), "--h", repr(h)]
         if exp is not None and exp.get("tolerance"):
             cmd += ["--tol", exp.get("tolerance")]
         if libpython:
             cmd += ["--libpython", str(libpython)]
         if outputs:
-            cmd += ["--out", ",".join(str(vr) for _, vr in outputs)]
+            cmd += ["--out", out_arg]
         cmd.append(str(unzip))
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
                               env=host_process_env(env))
@@ -208,7 +231,8 @@ def check(fmu: Path, env: dict[str, str] | None = None, libpython: Path | None =
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("out ")]
     if proc.returncode == 0 and rows:
         values = [float.fromhex(x) for x in rows[-1][4:]]
-        print(f"{fmu.name}: {len(outputs)} Real outputs after {steps} steps of {h:g} s "
+        print(f"{fmu.name}: {len(outputs)} {'Float64' if fmi3 else 'Real'} output values after "
+              f"{steps} steps of {h:g} s "
               f"(t = {float.fromhex(rows[-1][3]):g} s):", file=out)
         for (name, _), v in zip(outputs, values):
             print(f"  {name:<16} {v!r}", file=out)

@@ -300,3 +300,12 @@ def test_wrong_references_types_and_counts_are_errors_with_the_reason(fmi3_dir):
         "nValues": [3, "fmi3GetFloat64: the 1 value references hold 3 values, but nValues = 1"],
         "Float32": [3, "fmi3GetFloat32: valueReference 1 is not a Float32 (this FMU has Float64, "
                        "Int32, Boolean and String variables only)"]}
+
+
+def test_host_env_check_runs_an_fmi3_fmu(fmi3_dir):
+    """`fmu_src/host_env.py --check` picks the C host of the FMU's FMI version (fmu_run3 here)."""
+    proc = run_process([sys.executable, host_env.ROOT / "fmu_src" / "host_env.py", "--check",
+                        fmi3_dir / "Spinner.fmu", "--steps", "2"], env=ISOLATED)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "OK: Spinner.fmu ran in a C host (no set-up) and it exited 0" in proc.stdout
+    assert re.search(r"^  R\[2,3\] +\S+$", proc.stdout, re.M)
