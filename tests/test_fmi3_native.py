@@ -297,7 +297,8 @@ def test_wrong_references_types_and_counts_are_errors_with_the_reason(fmi3_dir):
         "unknown": [3, "fmi3SetFloat64: valueReference 99999 does not exist (this FMU has 0 to 33)"],
         "other type": [3, "fmi3GetFloat64: valueReference 15 (integrator) is an Int32, not a "
                           "Float64"],
-        "nValues": [3, "fmi3GetFloat64: the 1 value references hold 3 values, but nValues = 1"],
+        "nValues": [3, "fmi3GetFloat64: get_float64() gave 3 values for the 1 value references, "
+                       "but the call asks for 1"],
         "Float32": [3, "fmi3GetFloat32: valueReference 1 is not a Float32 (this FMU has Float64, "
                        "Int32, Boolean and String variables only)"]}
 

@@ -19,11 +19,13 @@
  *   - finalises Python in a library destructor and needs the host to provide
  *     libpython, PYTHONHOME and PYTHONPATH, compiled for one CPython version.
  *
- * This file is the FMI 3.0 API and its state machine only. It shares the
- * embedded Python (pyembed.c: the host's Python or one found and started
- * without set-up, the stable-ABI table, the version check, threads,
- * exception texts) and the FMI-version-free handling of the model object
- * (pymodel.c) with rigidfmu_fmi2.c. Beyond pythonfmu3's contract, the model's
+ * This file is the FMI 3.0 API only: the signatures, the life-cycle table, the
+ * logger and what is FMI 3.0's own (the step's result, the types and
+ * functions these FMUs do not have). It shares the embedded Python (pyembed.c:
+ * the host's Python or one found and started without set-up, the stable-ABI
+ * table, the version check, threads, exception texts) and an instance's
+ * dealings with its model (pymodel.c: the entry check, the status and
+ * messages of every call, value access, FMU states) with rigidfmu_fmi2.c. Beyond pythonfmu3's contract, the model's
  * setup_experiment(start_time, stop_time, tolerance) is called by
  * fmi3EnterInitializationMode (None for what the host leaves undefined).
  *
@@ -33,12 +35,9 @@
  * the host's logMessage whether or not debug logging is on; tracebacks and
  * the model's information messages only with it.
  */
-#include <limits.h>
-#include <math.h>
-#include <pthread.h>
 #include <stdarg.h>
+#include <stdbool.h>
 #include <stdint.h>
-#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -50,55 +49,28 @@
 /* FMI 3.0 state machine of a co-simulation FMU without event mode,           */
 /* configuration mode or clocks (FMI 3.0, sec. 4.2; 2.3 for the common ones) */
 
-typedef enum {
+enum {
     ST_INSTANTIATED = 1 << 0,
     ST_INIT_MODE = 1 << 1,
     ST_STEP_MODE = 1 << 2,
     ST_TERMINATED = 1 << 3,
     ST_ERROR = 1 << 4,
     ST_FATAL = 1 << 5,
-} FsmState;
+};
 
 #define MASK_ANY_BUT_FATAL (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_MODE | ST_TERMINATED | ST_ERROR)
 #define MASK_GET (ST_INIT_MODE | ST_STEP_MODE | ST_TERMINATED | ST_ERROR)
 #define MASK_SET (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_MODE)
 
-static const FsmState LIFECYCLE[] = {ST_INSTANTIATED, ST_INIT_MODE, ST_STEP_MODE, ST_TERMINATED,
-                                     ST_ERROR};
-
-static const char *state_name(FsmState s)
-{
-    switch (s) {
-    case ST_INSTANTIATED: return "instantiated";
-    case ST_INIT_MODE: return "initializationMode";
-    case ST_STEP_MODE: return "stepMode";
-    case ST_TERMINATED: return "terminated";
-    case ST_ERROR: return "error";
-    case ST_FATAL: return "fatal";
-    }
-    return "?";
-}
-
-/* What the host has to call (or what happened) to reach state s. */
-static const char *state_entry(FsmState s)
-{
-    switch (s) {
-    case ST_INSTANTIATED: return "fmi3InstantiateCoSimulation";
-    case ST_INIT_MODE: return "fmi3EnterInitializationMode";
-    case ST_STEP_MODE: return "fmi3ExitInitializationMode";
-    case ST_TERMINATED: return "fmi3Terminate";
-    case ST_ERROR: return "an fmi3Error";
-    case ST_FATAL: return "an fmi3Fatal";
-    }
-    return "?";
-}
-
-static int lifecycle_index(FsmState s)
-{
-    for (int i = 0; i < (int)(sizeof LIFECYCLE / sizeof LIFECYCLE[0]); i++)
-        if (LIFECYCLE[i] == s) return i;
-    return INT_MAX;
-}
+/* The life cycle in order (the error state last): names and how to get there. */
+static const PmPhase LIFECYCLE[] = {
+    {ST_INSTANTIATED, "instantiated", "fmi3InstantiateCoSimulation"},
+    {ST_INIT_MODE, "initializationMode", "fmi3EnterInitializationMode"},
+    {ST_STEP_MODE, "stepMode", "fmi3ExitInitializationMode"},
+    {ST_TERMINATED, "terminated", "fmi3Terminate"},
+    {ST_ERROR, "error", "an fmi3Error"},
+};
+static const PmPhase FATAL = {ST_FATAL, "fatal", "an fmi3Fatal"};
 
 /* ------------------------------------------------------------------------- */
 /* Instances                                                                  */
@@ -114,209 +86,49 @@ typedef struct {
     unsigned magic;
     fmi3InstanceEnvironment env;
     fmi3LogMessageCallback logger;
-    int logging_on;
-    int visible;
-    FsmState state;
-    double time; /* last successful communication point */
-    PmModel m;
-    int holds_thread_ref;
-    pthread_t creator;
-    char *strbuf; /* backing store of the strings fmi3GetString returns */
-    size_t strbuf_cap;
-    /* The text of the last Python failure: written without heap memory, so a
-     * MemoryError still reaches the host with its name and the FMI call. */
-    char errbuf[PE_MSG_CAP];
+    PmInstance p;
 } Instance;
 
 /* ------------------------------------------------------------------------- */
-/* Interned names (GIL held), alive while an instance is                     */
-
-static int g_live_instances;
+/* The names of the model methods this file calls (pymodel.h: PM_NAMES).       */
 
 #define NAME_LIST(X)                                                                          \
-    X(setup_experiment) X(enter_initialization_mode) X(exit_initialization_mode) X(do_step)  \
-    X(terminate) X(get_float64) X(get_int32) X(get_boolean) X(get_string) X(set_float64)    \
-    X(set_int32) X(set_boolean) X(set_string) X(_get_fmu_state) X(_set_fmu_state)           \
-    X(_fmu_state_from_bytes) X(status) X(terminateSimulation)
+    X(enter_initialization_mode) X(exit_initialization_mode) X(do_step) X(terminate)          \
+    X(get_float64) X(get_int32) X(get_boolean) X(get_string) X(set_float64) X(set_int32)      \
+    X(set_boolean) X(set_string) X(status) X(terminateSimulation)
 
-static struct {
-#define X(n) PyObject *n;
-    NAME_LIST(X)
-#undef X
-} N;
-
-static void names_release(void)
-{
-    if (g_live_instances > 0 && --g_live_instances > 0) return;
-#define X(n) PE_CLEAR(N.n);
-    NAME_LIST(X)
-#undef X
-    pm_release();
-}
-
-/* Returns -1 (exception cleared) when out of memory; then nothing is retained. */
-static int names_retain(void)
-{
-    if (g_live_instances == 0) {
-        if (pm_retain() < 0) return -1;
-#define X(n)                                          \
-    if (!(N.n = py.PyUnicode_InternFromString(#n))) { \
-        py.PyErr_Clear();                             \
-        g_live_instances = 1;                         \
-        names_release();                              \
-        return -1;                                    \
-    }
-        NAME_LIST(X)
-#undef X
-    }
-    g_live_instances++;
-    return 0;
-}
+PM_NAMES(NAME_LIST);
 
 /* ------------------------------------------------------------------------- */
-/* Logging: no heap memory needed, so messages get out when memory is short   */
-
-static const char *category_for(fmi3Status st)
-{
-    switch (st) {
-    case fmi3Warning: return "logStatusWarning";
-    case fmi3Discard: return "logStatusDiscard";
-    case fmi3Error: return "logStatusError";
-    case fmi3Fatal: return "logStatusFatal";
-    default: return "logAll";
-    }
-}
+/* Logging                                                                    */
 
 /* FMI 3.0's message is plain text (no printf format, unlike FMI 2.0's). */
-static void emit(fmi3LogMessageCallback logger, fmi3InstanceEnvironment env, fmi3Status st,
+static void emit(fmi3LogMessageCallback logger, fmi3InstanceEnvironment env, int st,
                  const char *category, const char *msg)
 {
-    if (logger) logger(env, st, category ? category : category_for(st), msg);
+    if (logger) logger(env, (fmi3Status)st, category ? category : pm_category(st), msg);
 }
 
-/* Messages the layer itself reports: never filtered, they explain a status. */
-static void inst_log(const Instance *c, fmi3Status st, const char *fmt, ...)
-    __attribute__((format(printf, 3, 4)));
-static void inst_log(const Instance *c, fmi3Status st, const char *fmt, ...)
+static void instance_emit(const void *owner, int st, const char *category, const char *msg)
 {
-    char msg[PE_MSG_CAP];
-    va_list ap;
-    va_start(ap, fmt);
-    pe_vformat(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    emit(c->logger, c->env, st, NULL, msg);
+    const Instance *c = owner;
+    emit(c->logger, c->env, st, category, msg);
 }
 
-static void log_sink(void *ctx, int status, const char *category, const char *msg)
+/* The model instance behind a handle, or NULL for one that is not ours. */
+static PmInstance *instance(fmi3Instance inst)
 {
-    const Instance *c = ctx;
-    emit(c->logger, c->env, (fmi3Status)status, category, msg);
+    Instance *c = inst;
+    return c && c->magic == INSTANCE_MAGIC ? &c->p : NULL;
 }
 
-static void drain_log_queue(Instance *c) { pm_drain_log_queue(c->m.obj, c->logging_on, log_sink, c); }
-
-/* The traceback is debug information: a separate fmi3OK message, sent only
- * with debug logging on, so the status message reads the same either way. */
-static void emit_trace(const Instance *c, char *trace)
+/* fn's entry check on a handle: 0 (with *st) when fn must not run. */
+static int enter(PmInstance *c, const char *fn, unsigned allowed, fmi3Status *st)
 {
-    if (trace && c->logging_on) emit(c->logger, c->env, fmi3OK, "logAll", trace);
-    free(trace);
-}
-
-/* Common tail of every Python call: the failure's status (the exception's
- * fmi_status, fmi3Fatal for one the model did not foresee), the model's
- * queued messages, then the exception text (which happened last). */
-static fmi3Status py_finish(Instance *c, const char *fn, int failed)
-{
-    fmi3Status st = fmi3OK;
-    char *trace = NULL;
-    if (failed) {
-        int fs = pe_take_exception(c->errbuf, sizeof c->errbuf, fn, 0, c->logging_on ? &trace : NULL);
-        st = fs >= 0 ? (fmi3Status)fs : fmi3Fatal;
-    }
-    drain_log_queue(c);
-    if (failed) {
-        emit(c->logger, c->env, st, NULL, c->errbuf);
-        emit_trace(c, trace);
-    }
-    return st;
-}
-
-/* A result the layer rejects (wrong count, wrong type): fmi3Error, with the
- * pending conversion exception, if any, appended. */
-static fmi3Status bad_result(Instance *c, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
-static fmi3Status bad_result(Instance *c, const char *fmt, ...)
-{
-    char what[PE_MSG_CAP];
-    va_list ap;
-    va_start(ap, fmt);
-    pe_vformat(what, sizeof what, fmt, ap);
-    va_end(ap);
-    if (py.PyErr_Occurred()) {
-        pe_take_exception(c->errbuf, sizeof c->errbuf, NULL, 1, NULL);
-        inst_log(c, fmi3Error, "%s: %s", what, c->errbuf);
-    } else {
-        inst_log(c, fmi3Error, "%s", what);
-    }
-    return fmi3Error;
-}
-
-/* Apply the outcome of a model call to the state machine. */
-static fmi3Status settle(Instance *c, fmi3Status st, FsmState on_success)
-{
-    if (st == fmi3Fatal) c->state = ST_FATAL;
-    else if (st == fmi3Error) c->state = ST_ERROR;
-    else if (st <= fmi3Warning && on_success) c->state = on_success;
-    return st;
-}
-
-static PyObject *call_method(Instance *c, PyObject *name, PyObject *a, PyObject *b)
-{
-    return pm_call(c->m.obj, name, a, b);
-}
-
-/* ------------------------------------------------------------------------- */
-/* Entry checks                                                               */
-
-static int valid(const Instance *c) { return c && c->magic == INSTANCE_MAGIC; }
-
-/* Returns 1 if fn may run; otherwise stores the status to return in *st.
- * Illegal call sequences do not change the state: the model is untouched. */
-static int enter(Instance *c, const char *fn, unsigned allowed, fmi3Status *st)
-{
-    if (!valid(c)) {
-        *st = fmi3Error;
-        return 0;
-    }
-    if (c->state == ST_FATAL) {
-        *st = fmi3Fatal;
-        return 0;
-    }
-    if (c->state & allowed) return 1;
-
-    int first = INT_MAX;
-    for (int i = 0; i < (int)(sizeof LIFECYCLE / sizeof LIFECYCLE[0]); i++)
-        if ((allowed & LIFECYCLE[i]) && LIFECYCLE[i] != ST_ERROR && i < first) first = i;
-    if (first != INT_MAX && lifecycle_index(c->state) < first)
-        inst_log(c, fmi3Error, "%s: not allowed before %s (state: %s)", fn,
-                 state_entry(LIFECYCLE[first]), state_name(c->state));
-    else
-        inst_log(c, fmi3Error, "%s: not allowed after %s (state: %s)", fn, state_entry(c->state),
-                 state_name(c->state));
-    *st = fmi3Error;
-    return 0;
-}
-
-static fmi3Status arg_error(Instance *c, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
-static fmi3Status arg_error(Instance *c, const char *fmt, ...)
-{
-    char msg[PE_MSG_CAP];
-    va_list ap;
-    va_start(ap, fmt);
-    pe_vformat(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    emit(c->logger, c->env, fmi3Error, NULL, msg);
-    return fmi3Error;
+    int s = fmi3Error;
+    int ok = c && pm_enter(c, fn, allowed, &s);
+    *st = (fmi3Status)s;
+    return ok;
 }
 
 /* ------------------------------------------------------------------------- */
@@ -327,36 +139,22 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 fmi3Status fmi3SetDebugLogging(fmi3Instance inst, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[])
 {
-    Instance *c = inst;
+    PmInstance *c = instance(inst);
     fmi3Status st;
     if (!enter(c, "fmi3SetDebugLogging", MASK_ANY_BUT_FATAL, &st)) return st;
     if (nCategories > 0 && !categories)
-        return arg_error(c, "fmi3SetDebugLogging: categories is NULL but nCategories = %zu",
-                         nCategories);
+        return (fmi3Status)pm_arg_error(c, "fmi3SetDebugLogging: categories is NULL but "
+                                           "nCategories = %zu", nCategories);
     c->logging_on = loggingOn;
     return fmi3OK;
 }
 
 static void instance_free_memory(Instance *c)
 {
+    pm_release_memory(&c->p);
     free(c->name);
     free(c->resources_dir);
-    free(c->strbuf);
     free(c);
-}
-
-/* Imports the model class and constructs the model object (GIL held). */
-static int load_model(Instance *c)
-{
-    char *trace = NULL;
-    if (!pm_load(&c->m, c->resources_dir, "Fmi3SlaveBase", c->name, c->visible, c->errbuf,
-                 sizeof c->errbuf, c->logging_on ? &trace : NULL)) {
-        inst_log(c, fmi3Error, "fmi3InstantiateCoSimulation: %s", c->errbuf);
-        emit_trace(c, trace);
-        return 0;
-    }
-    drain_log_queue(c);
-    return 1;
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -396,41 +194,23 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     Instance *c = calloc(1, sizeof *c);
     if (c) {
         c->name = strdup(instanceName);
-        c->resources_dir = pm_resource_dir(resourcePath, 0, c->errbuf, sizeof c->errbuf);
+        c->resources_dir = pm_resource_dir(resourcePath, 0, c->p.errbuf, sizeof c->p.errbuf);
     }
     if (!c || !c->name || !c->resources_dir) {
-        pe_format(msg, sizeof msg, "%s: %s", fn, c && c->errbuf[0] ? c->errbuf : "out of memory");
+        pe_format(msg, sizeof msg, "%s: %s", fn, c && c->p.errbuf[0] ? c->p.errbuf : "out of memory");
         emit(logMessage, instanceEnvironment, fmi3Error, NULL, msg);
         if (c) instance_free_memory(c);
         return NULL;
     }
     c->env = instanceEnvironment;
     c->logger = logMessage;
-    c->logging_on = loggingOn;
-    c->visible = visible;
-    c->state = ST_INSTANTIATED;
-    c->creator = pthread_self();
-
-    /* A Python to run in: the host's, or one found and started here; its
-     * version is checked every time until one is accepted. */
-    if (pe_ensure(c->resources_dir, c->errbuf, sizeof c->errbuf) < 0) {
-        inst_log(c, fmi3Error, "%s: %s", fn, c->errbuf);
-        instance_free_memory(c);
-        return NULL;
-    }
-    c->holds_thread_ref = pe_thread_attach();
-
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    int retained = names_retain() == 0, ok = retained;
-    if (!retained) inst_log(c, fmi3Error, "%s: out of memory", fn);
-    if (ok) ok = load_model(c);
-    if (!ok) {
-        pm_clear(&c->m);
-        if (retained) names_release();
-    }
-    py.PyGILState_Release(g);
-    if (!ok) {
-        if (c->holds_thread_ref) pe_thread_detach();
+    c->p.owner = c;
+    c->p.emit = instance_emit;
+    c->p.phases = LIFECYCLE;
+    c->p.n_phases = (int)(sizeof LIFECYCLE / sizeof LIFECYCLE[0]);
+    c->p.fatal = FATAL;
+    c->p.logging_on = loggingOn;
+    if (!pm_start(&c->p, c->resources_dir, "Fmi3SlaveBase", c->name, visible, fn, &NAMES)) {
         instance_free_memory(c);
         return NULL;
     }
@@ -473,16 +253,9 @@ fmi3Instance fmi3InstantiateScheduledExecution(
 void fmi3FreeInstance(fmi3Instance inst)
 {
     Instance *c = inst;
-    if (!valid(c)) return;
+    if (!instance(c)) return;
     c->magic = 0;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    pm_clear(&c->m);
-    py.PyErr_Clear(); /* a failing __del__ must not leak an exception to the next call */
-    names_release();
-    py.PyGILState_Release(g);
-    /* Only the creating thread may undo its own thread-state hold; freed
-     * elsewhere, that state stays until the thread or process ends. */
-    if (c->holds_thread_ref && pthread_equal(c->creator, pthread_self())) pe_thread_detach();
+    pm_stop(&c->p, &NAMES);
     instance_free_memory(c);
 }
 
@@ -490,356 +263,121 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance inst, fmi3Boolean toleranceD
                                        fmi3Float64 tolerance, fmi3Float64 startTime,
                                        fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
 {
-    Instance *c = inst;
+    PmInstance *c = instance(inst);
     fmi3Status st;
     const char *fn = "fmi3EnterInitializationMode";
     if (!enter(c, fn, ST_INSTANTIATED, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *args[3] = {py.PyFloat_FromDouble(startTime),
-                         stopTimeDefined ? py.PyFloat_FromDouble(stopTime) : pe_newref(PE_NONE),
-                         toleranceDefined ? py.PyFloat_FromDouble(tolerance) : pe_newref(PE_NONE)};
-    PyObject *r = (args[0] && args[1] && args[2])
-                      ? py.PyObject_CallMethodObjArgs(c->m.obj, N.setup_experiment, args[0],
-                                                      args[1], args[2], NULL)
-                      : NULL;
-    for (int i = 0; i < 3; i++) PE_DECREF(args[i]);
-    st = py_finish(c, fn, r == NULL);
-    PE_DECREF(r);
-    if (st <= fmi3Warning) {
-        r = call_method(c, N.enter_initialization_mode, NULL, NULL);
-        fmi3Status s2 = py_finish(c, fn, r == NULL);
-        PE_DECREF(r);
-        if (s2 > st) st = s2;
-    }
-    py.PyGILState_Release(g);
-    if (st <= fmi3Warning) c->time = startTime;
-    return settle(c, st, ST_INIT_MODE);
-}
-
-/* Entry points that call one argument-less model method. */
-static fmi3Status simple_call(fmi3Instance inst, const char *fn, unsigned allowed, PyObject **name,
-                              FsmState on_success)
-{
-    Instance *c = inst;
-    fmi3Status st;
-    if (!enter(c, fn, allowed, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *r = call_method(c, *name, NULL, NULL);
-    st = py_finish(c, fn, r == NULL);
-    PE_DECREF(r);
-    py.PyGILState_Release(g);
-    return settle(c, st, on_success);
+    /* FMI 3.0 passes the experiment here (FMI 2.0: fmi2SetupExperiment) */
+    st = (fmi3Status)pm_setup_experiment(c, fn, toleranceDefined, tolerance, startTime,
+                                         stopTimeDefined, stopTime);
+    if (st > fmi3Warning) return st;
+    fmi3Status s2 = (fmi3Status)pm_simple(c, fn, ST_INSTANTIATED, N.enter_initialization_mode,
+                                          ST_INIT_MODE);
+    return s2 > st ? s2 : st;
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance inst)
 {
-    return simple_call(inst, "fmi3ExitInitializationMode", ST_INIT_MODE, &N.exit_initialization_mode,
-                       ST_STEP_MODE);
+    PmInstance *c = instance(inst);
+    return c ? (fmi3Status)pm_simple(c, "fmi3ExitInitializationMode", ST_INIT_MODE,
+                                     N.exit_initialization_mode, ST_STEP_MODE)
+             : fmi3Error;
 }
 
 fmi3Status fmi3Terminate(fmi3Instance inst)
 {
-    return simple_call(inst, "fmi3Terminate", ST_STEP_MODE, &N.terminate, ST_TERMINATED);
+    PmInstance *c = instance(inst);
+    return c ? (fmi3Status)pm_simple(c, "fmi3Terminate", ST_STEP_MODE, N.terminate, ST_TERMINATED)
+             : fmi3Error;
 }
 
 fmi3Status fmi3Reset(fmi3Instance inst)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    if (!enter(c, "fmi3Reset", MASK_ANY_BUT_FATAL, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    /* Build the new object before dropping the old one, so a failing
-     * constructor leaves the instance usable (in the error state). */
-    PyObject *obj = pm_construct(&c->m);
-    if (!obj) {
-        st = py_finish(c, "fmi3Reset", 1);
-        if (st < fmi3Error) st = fmi3Error; /* there is no new object either way */
-    } else {
-        drain_log_queue(c);
-        PyObject *old = c->m.obj;
-        c->m.obj = obj;
-        PE_DECREF(old);
-        py.PyErr_Clear();
-        drain_log_queue(c);
-        st = fmi3OK;
-    }
-    py.PyGILState_Release(g);
-    if (st == fmi3OK) c->time = 0.0;
-    return settle(c, st, ST_INSTANTIATED);
+    PmInstance *c = instance(inst);
+    return c ? (fmi3Status)pm_reset(c, "fmi3Reset") : fmi3Error;
 }
 
 /* ------------------------------------------------------------------------- */
 /* Getters and setters of the types pythonfmu3 models use here               */
 
-/* Checks the call; returns 0 (with *st) when there is nothing more to do. */
-static int begin_access(Instance *c, const char *fn, unsigned allowed, const void *vr, size_t nvr,
-                        const void *values, size_t nValues, fmi3Status *st)
+static fmi3Status get(fmi3Instance inst, const char *fn, PyObject *method, PmType type,
+                      const fmi3ValueReference vr[], size_t nvr, void *values, size_t nValues)
 {
-    if (!enter(c, fn, allowed, st)) return 0;
-    *st = fmi3OK;
-    if (nvr == 0 && nValues == 0) return 0;
-    if (!vr || !values) {
-        *st = arg_error(c, "%s: %s is NULL but nValueReferences = %zu, nValues = %zu", fn,
-                        vr ? "values" : "valueReferences", nvr, nValues);
-        return 0;
-    }
-    return 1;
+    PmInstance *c = instance(inst);
+    return c ? (fmi3Status)pm_get_values(c, fn, MASK_GET, method, type, vr, nvr, values, nValues)
+             : fmi3Error;
 }
 
-/* Calls method(vrs) and returns its result as a list of nValues items (array
- * variables give all their elements, row-major), or NULL with *st set. */
-static PyObject *call_getter(Instance *c, const char *fn, PyObject *method,
-                             const fmi3ValueReference vr[], size_t nvr, size_t nValues,
-                             fmi3Status *st)
+static fmi3Status set(fmi3Instance inst, const char *fn, PyObject *method, PmType type,
+                      const fmi3ValueReference vr[], size_t nvr, const void *values, size_t nValues)
 {
-    PyObject *vrs = pm_vr_list(vr, nvr);
-    PyObject *r = vrs ? call_method(c, method, vrs, NULL) : NULL;
-    PE_DECREF(vrs);
-    *st = py_finish(c, fn, r == NULL);
-    if (!r) return NULL;
-    Py_ssize_t n = py.PyList_Size(r);
-    if (n < 0) { /* another sequence */
-        py.PyErr_Clear();
-        PyObject *l = py.PySequence_List(r);
-        PE_DECREF(r);
-        if (!(r = l)) {
-            py.PyErr_Clear();
-            *st = bad_result(c, "%s: %s() did not return a sequence", fn, pe_utf8(method));
-            return NULL;
-        }
-        n = py.PyList_Size(r);
-    }
-    if ((size_t)n != nValues) {
-        *st = bad_result(c, "%s: the %zu value references hold %zd values, but nValues = %zu", fn,
-                         nvr, n, nValues);
-        PE_DECREF(r);
-        return NULL;
-    }
-    return r;
-}
-
-/* Calls method(vrs, values); steals values. */
-static fmi3Status call_setter(Instance *c, const char *fn, PyObject *method,
-                              const fmi3ValueReference vr[], size_t nvr, PyObject *values)
-{
-    PyObject *vrs = values ? pm_vr_list(vr, nvr) : NULL;
-    PyObject *r = vrs ? call_method(c, method, vrs, values) : NULL;
-    PE_DECREF(vrs);
-    PE_DECREF(values);
-    fmi3Status st = py_finish(c, fn, r == NULL);
-    PE_DECREF(r);
-    return st;
+    PmInstance *c = instance(inst);
+    return c ? (fmi3Status)pm_set_values(c, fn, MASK_SET, method, type, vr, nvr, values, nValues)
+             : fmi3Error;
 }
 
 fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                           fmi3Float64 values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3GetFloat64";
-    if (!begin_access(c, fn, MASK_GET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *seq = call_getter(c, fn, N.get_float64, vr, nvr, nValues, &st);
-    for (size_t i = 0; seq && i < nValues; i++) {
-        double v = py.PyFloat_AsDouble(py.PyList_GetItem(seq, (Py_ssize_t)i));
-        if (v == -1.0 && py.PyErr_Occurred()) {
-            st = bad_result(c, "%s: value %zu is not a float", fn, i);
-            break;
-        }
-        values[i] = v;
-    }
-    PE_DECREF(seq);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return get(inst, "fmi3GetFloat64", N.get_float64, PM_FLOAT64, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3GetInt32(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                         fmi3Int32 values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3GetInt32";
-    if (!begin_access(c, fn, MASK_GET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *seq = call_getter(c, fn, N.get_int32, vr, nvr, nValues, &st);
-    for (size_t i = 0; seq && i < nValues; i++) {
-        long v = py.PyLong_AsLong(py.PyList_GetItem(seq, (Py_ssize_t)i));
-        if ((v == -1 && py.PyErr_Occurred()) || v < INT32_MIN || v > INT32_MAX) {
-            st = bad_result(c, "%s: value %zu is not an integer in the Int32 range", fn, i);
-            break;
-        }
-        values[i] = (fmi3Int32)v;
-    }
-    PE_DECREF(seq);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return get(inst, "fmi3GetInt32", N.get_int32, PM_INT32, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3GetBoolean(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                           fmi3Boolean values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3GetBoolean";
-    if (!begin_access(c, fn, MASK_GET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *seq = call_getter(c, fn, N.get_boolean, vr, nvr, nValues, &st);
-    for (size_t i = 0; seq && i < nValues; i++) {
-        int v = py.PyObject_IsTrue(py.PyList_GetItem(seq, (Py_ssize_t)i));
-        if (v < 0) {
-            st = bad_result(c, "%s: value %zu has no truth value", fn, i);
-            break;
-        }
-        values[i] = v != 0;
-    }
-    PE_DECREF(seq);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return get(inst, "fmi3GetBoolean", N.get_boolean, PM_BOOL, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3GetString(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                          fmi3String values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3GetString";
-    if (!begin_access(c, fn, MASK_GET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *seq = call_getter(c, fn, N.get_string, vr, nvr, nValues, &st);
-    PyObject *strs = seq ? py.PyList_New((Py_ssize_t)nValues) : NULL;
-    size_t total = 0;
-    /* Convert everything first, then copy into one buffer that stays valid
-     * until the next fmi3GetString on this instance. */
-    for (size_t i = 0; strs && i < nValues; i++) {
-        PyObject *s = py.PyObject_Str(py.PyList_GetItem(seq, (Py_ssize_t)i));
-        Py_ssize_t len;
-        if (!s || !py.PyUnicode_AsUTF8AndSize(s, &len)) {
-            PE_DECREF(s);
-            st = bad_result(c, "%s: value %zu is not text", fn, i);
-            PE_CLEAR(strs);
-            break;
-        }
-        py.PyList_SetItem(strs, (Py_ssize_t)i, s);
-        total += (size_t)len + 1;
-    }
-    if (strs && total > c->strbuf_cap) {
-        char *buf = realloc(c->strbuf, total);
-        if (buf) {
-            c->strbuf = buf;
-            c->strbuf_cap = total;
-        } else {
-            st = bad_result(c, "%s: out of memory", fn);
-            PE_CLEAR(strs);
-        }
-    }
-    if (strs) {
-        char *p = c->strbuf;
-        for (size_t i = 0; i < nValues; i++) {
-            Py_ssize_t len;
-            const char *s = py.PyUnicode_AsUTF8AndSize(py.PyList_GetItem(strs, (Py_ssize_t)i), &len);
-            memcpy(p, s, (size_t)len + 1);
-            values[i] = p;
-            p += len + 1;
-        }
-        PE_DECREF(strs);
-    } else if (seq && st == fmi3OK) {
-        st = bad_result(c, "%s: out of memory", fn);
-    }
-    PE_DECREF(seq);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return get(inst, "fmi3GetString", N.get_string, PM_STRING, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                           const fmi3Float64 values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    if (!begin_access(c, "fmi3SetFloat64", MASK_SET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *vals = py.PyList_New((Py_ssize_t)nValues);
-    for (size_t i = 0; vals && i < nValues; i++) {
-        PyObject *v = py.PyFloat_FromDouble(values[i]);
-        if (!v) PE_CLEAR(vals);
-        else py.PyList_SetItem(vals, (Py_ssize_t)i, v);
-    }
-    st = call_setter(c, "fmi3SetFloat64", N.set_float64, vr, nvr, vals);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return set(inst, "fmi3SetFloat64", N.set_float64, PM_FLOAT64, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3SetInt32(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                         const fmi3Int32 values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    if (!begin_access(c, "fmi3SetInt32", MASK_SET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *vals = py.PyList_New((Py_ssize_t)nValues);
-    for (size_t i = 0; vals && i < nValues; i++) {
-        PyObject *v = py.PyLong_FromLong(values[i]);
-        if (!v) PE_CLEAR(vals);
-        else py.PyList_SetItem(vals, (Py_ssize_t)i, v);
-    }
-    st = call_setter(c, "fmi3SetInt32", N.set_int32, vr, nvr, vals);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return set(inst, "fmi3SetInt32", N.set_int32, PM_INT32, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3SetBoolean(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                           const fmi3Boolean values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    if (!begin_access(c, "fmi3SetBoolean", MASK_SET, vr, nvr, values, nValues, &st)) return st;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *vals = py.PyList_New((Py_ssize_t)nValues);
-    for (size_t i = 0; vals && i < nValues; i++)
-        py.PyList_SetItem(vals, (Py_ssize_t)i, py.PyBool_FromLong(values[i]));
-    st = call_setter(c, "fmi3SetBoolean", N.set_boolean, vr, nvr, vals);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return set(inst, "fmi3SetBoolean", N.set_boolean, PM_BOOL, vr, nvr, values, nValues);
 }
 
 fmi3Status fmi3SetString(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr,
                          const fmi3String values[], size_t nValues)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3SetString";
-    if (!begin_access(c, fn, MASK_SET, vr, nvr, values, nValues, &st)) return st;
-    for (size_t i = 0; i < nValues; i++)
-        if (!values[i]) return arg_error(c, "%s: values[%zu] is NULL", fn, i);
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *vals = py.PyList_New((Py_ssize_t)nValues);
-    for (size_t i = 0; vals && i < nValues; i++) {
-        PyObject *v = py.PyUnicode_DecodeUTF8(values[i], (Py_ssize_t)strlen(values[i]), "strict");
-        if (!v) {
-            /* The host passed bad text: an argument error, the model is untouched. */
-            py.PyErr_Clear();
-            PE_CLEAR(vals);
-            py.PyGILState_Release(g);
-            return arg_error(c, "%s: values[%zu] is not valid UTF-8", fn, i);
-        }
-        py.PyList_SetItem(vals, (Py_ssize_t)i, v);
-    }
-    st = call_setter(c, fn, N.set_string, vr, nvr, vals);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    return set(inst, "fmi3SetString", N.set_string, PM_STRING, vr, nvr, values, nValues);
 }
 
 /* Types these FMUs have no variables of: any value reference is wrong. */
 static fmi3Status no_such_type(fmi3Instance inst, const char *fn, const char *type,
                                const fmi3ValueReference vr[], size_t nvr)
 {
-    Instance *c = inst;
+    PmInstance *c = instance(inst);
     fmi3Status st;
     if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
     if (nvr == 0) return fmi3OK;
-    if (!vr) return arg_error(c, "%s: valueReferences is NULL but nValueReferences = %zu", fn, nvr);
-    return arg_error(c, "%s: valueReference %u is not a%s %s (this FMU has Float64, Int32, "
-                     "Boolean and String variables only)", fn, vr[0],
-                     strchr("AEIOU", type[0]) ? "n" : "", type);
+    if (!vr)
+        return (fmi3Status)pm_arg_error(c, "%s: valueReferences is NULL but nValueReferences = %zu",
+                                        fn, nvr);
+    return (fmi3Status)pm_arg_error(c, "%s: valueReference %u is not a%s %s (this FMU has Float64, "
+                                       "Int32, Boolean and String variables only)", fn, vr[0],
+                                    strchr("AEIOU", type[0]) ? "n" : "", type);
 }
 
 #define NO_SUCH_GETTER(T)                                                                    \
@@ -896,148 +434,40 @@ fmi3Status fmi3SetClock(fmi3Instance inst, const fmi3ValueReference vr[], size_t
 /* ------------------------------------------------------------------------- */
 /* FMU state (canGetAndSetFMUState, canSerializeFMUState)                     */
 
-static fmi3Status fmustate_store(Instance *c, const char *fn, fmi3FMUState *slot,
-                                 PyObject *py_state, int has_fsm, FsmState fsm, double time)
-{
-    if (pm_state_store((PmState **)slot, py_state, has_fsm, (int32_t)fsm, time) < 0)
-        return arg_error(c, "%s: out of memory", fn);
-    return fmi3OK;
-}
+#define STATE_CALL(call, ...)                                      \
+    PmInstance *c = instance(inst);                                \
+    return c ? (fmi3Status)call(c, __VA_ARGS__) : fmi3Error
 
 fmi3Status fmi3GetFMUState(fmi3Instance inst, fmi3FMUState *FMUState)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3GetFMUState";
-    if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
-    if (!FMUState) return arg_error(c, "%s: FMUState is NULL", fn);
-    if (*FMUState && !pm_state_valid(*FMUState))
-        return arg_error(c, "%s: *FMUState is not an FMU state of this FMU", fn);
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *state = call_method(c, N._get_fmu_state, NULL, NULL);
-    st = py_finish(c, fn, state == NULL);
-    if (state) {
-        fmi3Status s2 = fmustate_store(c, fn, FMUState, state, 1, c->state, c->time);
-        if (s2 > st) st = s2;
-    }
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    STATE_CALL(pm_state_get, "fmi3GetFMUState", FMUState);
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance inst, fmi3FMUState FMUState)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3SetFMUState";
-    if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
-    PmState *s = FMUState;
-    if (!pm_state_valid(s)) return arg_error(c, "%s: not a valid FMU state", fn);
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *r = call_method(c, N._set_fmu_state, s->py_state, NULL);
-    st = py_finish(c, fn, r == NULL);
-    PE_DECREF(r);
-    py.PyGILState_Release(g);
-    /* The layer's state machine and clock are part of the FMU state. */
-    if (st <= fmi3Warning && s->has_fsm) {
-        c->state = (FsmState)s->fsm;
-        c->time = s->time;
-    }
-    return settle(c, st, 0);
+    STATE_CALL(pm_state_set, "fmi3SetFMUState", FMUState);
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance inst, fmi3FMUState *FMUState)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    if (!enter(c, "fmi3FreeFMUState", MASK_ANY_BUT_FATAL, &st)) return st;
-    if (!FMUState || !*FMUState) return fmi3OK;
-    if (!pm_state_valid(*FMUState)) return arg_error(c, "fmi3FreeFMUState: not a valid FMU state");
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    pm_state_free(*FMUState);
-    py.PyErr_Clear();
-    py.PyGILState_Release(g);
-    *FMUState = NULL;
-    return fmi3OK;
-}
-
-/* Fills s->serialized via the model class's _fmu_state_to_bytes (GIL held). */
-static fmi3Status ensure_serialized(Instance *c, const char *fn, PmState *s)
-{
-    int r = pm_state_serialize(c->m.cls, s);
-    if (r == -2) return bad_result(c, "%s: _fmu_state_to_bytes() did not return bytes", fn);
-    return py_finish(c, fn, r < 0);
+    STATE_CALL(pm_state_free, "fmi3FreeFMUState", FMUState);
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance inst, fmi3FMUState FMUState, size_t *size)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3SerializedFMUStateSize";
-    if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
-    PmState *s = FMUState;
-    if (!pm_state_valid(s) || !size)
-        return arg_error(c, "%s: %s", fn, size ? "not a valid FMU state" : "size is NULL");
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    st = ensure_serialized(c, fn, s);
-    if (st <= fmi3Warning) *size = pm_state_size(s);
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    STATE_CALL(pm_state_size, "fmi3SerializedFMUStateSize", FMUState, size);
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance inst, fmi3FMUState FMUState, fmi3Byte serializedState[],
                                  size_t size)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3SerializeFMUState";
-    if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
-    PmState *s = FMUState;
-    if (!pm_state_valid(s) || !serializedState)
-        return arg_error(c, "%s: %s", fn,
-                         serializedState ? "not a valid FMU state" : "serializedState is NULL");
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    st = ensure_serialized(c, fn, s);
-    if (st <= fmi3Warning) {
-        size_t need = pm_state_size(s);
-        if (size < need) {
-            py.PyGILState_Release(g);
-            return arg_error(c, "%s: buffer of %zu bytes is too small (%zu needed)", fn, size, need);
-        }
-        pm_state_write(s, serializedState);
-    }
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    STATE_CALL(pm_state_serialize, "fmi3SerializeFMUState", FMUState, serializedState, size);
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState)
 {
-    Instance *c = inst;
-    fmi3Status st;
-    const char *fn = "fmi3DeserializeFMUState";
-    if (!enter(c, fn, MASK_ANY_BUT_FATAL, &st)) return st;
-    if (!FMUState || (!serializedState && size))
-        return arg_error(c, "%s: %s is NULL", fn, FMUState ? "serializedState" : "FMUState");
-    if (*FMUState && !pm_state_valid(*FMUState))
-        return arg_error(c, "%s: *FMUState is not an FMU state of this FMU", fn);
-    int has_fsm;
-    int32_t fsm;
-    double time;
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *payload = pm_state_payload(serializedState, size, MASK_ANY_BUT_FATAL, &has_fsm, &fsm,
-                                         &time);
-    PyObject *state = NULL;
-    if (payload) {
-        state = py.PyObject_CallMethodObjArgs(c->m.cls, N._fmu_state_from_bytes, payload, NULL);
-        PE_DECREF(payload);
-    }
-    st = py_finish(c, fn, state == NULL);
-    if (state) {
-        fmi3Status s2 = fmustate_store(c, fn, FMUState, state, has_fsm, (FsmState)fsm, time);
-        if (s2 > st) st = s2;
-    }
-    py.PyGILState_Release(g);
-    return settle(c, st, 0);
+    STATE_CALL(pm_state_deserialize, "fmi3DeserializeFMUState", serializedState, size, FMUState);
 }
 
 /* ------------------------------------------------------------------------- */
@@ -1061,26 +491,20 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 currentCommunicationPoint,
                       fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime)
 {
     (void)noSetFMUStatePriorToCurrentPoint;
-    Instance *c = inst;
+    PmInstance *c = instance(inst);
     fmi3Status st;
     const char *fn = "fmi3DoStep";
     if (!enter(c, fn, ST_STEP_MODE, &st)) return st;
     if (!eventHandlingNeeded || !terminateSimulation || !earlyReturn || !lastSuccessfulTime)
-        return arg_error(c, "%s: eventHandlingNeeded, terminateSimulation, earlyReturn and "
-                         "lastSuccessfulTime must not be NULL", fn);
+        return (fmi3Status)pm_arg_error(c, "%s: eventHandlingNeeded, terminateSimulation, "
+                                           "earlyReturn and lastSuccessfulTime must not be NULL", fn);
     *eventHandlingNeeded = *terminateSimulation = *earlyReturn = false;
     *lastSuccessfulTime = c->time;
     double t = currentCommunicationPoint, h = communicationStepSize;
-    if (!isfinite(t))
-        return arg_error(c, "%s: currentCommunicationPoint must be finite (got %g)", fn, t);
-    if (!(h > 0.0) || !isfinite(h))
-        return arg_error(c, "%s: communicationStepSize must be positive and finite (got %g)", fn, h);
+    if (pm_step_args(c, fn, t, h) != PM_OK) return fmi3Error;
     PyGILState_STATE g = py.PyGILState_Ensure();
-    PyObject *pt = py.PyFloat_FromDouble(t), *ph = py.PyFloat_FromDouble(h);
-    PyObject *r = (pt && ph) ? call_method(c, N.do_step, pt, ph) : NULL;
-    PE_DECREF(pt);
-    PE_DECREF(ph);
-    st = py_finish(c, fn, r == NULL);
+    PyObject *r = pm_call_step(c, N.do_step, t, h);
+    st = (fmi3Status)pm_finish(c, fn, r == NULL);
     int discarded = 0;
     if (r) {
         /* pythonfmu3's contract: an Fmi3StepResult (its status, terminateSimulation)
@@ -1091,20 +515,21 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 currentCommunicationPoint,
             long s = idx ? py.PyLong_AsLong(idx) : -1;
             PE_DECREF(idx);
             PE_DECREF(status);
-            if (s < fmi3OK || s > fmi3Fatal) {
-                st = bad_result(c, "%s: do_step() returned a status outside fmi3OK..fmi3Fatal", fn);
-            } else if ((fmi3Status)s > st) {
+            if (s < fmi3OK || s > fmi3Fatal)
+                st = (fmi3Status)pm_bad_result(c, "%s: do_step() returned a status outside "
+                                                  "fmi3OK..fmi3Fatal", fn);
+            else if ((fmi3Status)s > st)
                 st = (fmi3Status)s;
-            }
             result_flag(r, N.terminateSimulation, terminateSimulation);
         } else {
             py.PyErr_Clear();
             int truth = py.PyObject_IsTrue(r);
             if (truth < 0) {
-                st = bad_result(c, "%s: do_step() returned a value without a truth value", fn);
+                st = (fmi3Status)pm_bad_result(c, "%s: do_step() returned a value without a truth "
+                                                  "value", fn);
             } else if (truth == 0) {
-                inst_log(c, fmi3Discard, "%s: do_step(%g, %g) returned a false value: step discarded",
-                         fn, t, h);
+                pm_log(c, fmi3Discard, "%s: do_step(%g, %g) returned a false value: step discarded",
+                       fn, t, h);
                 discarded = 1;
             }
         }
@@ -1118,7 +543,7 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 currentCommunicationPoint,
     }
     if (st <= fmi3Warning) c->time = t + h;
     *lastSuccessfulTime = c->time;
-    return settle(c, st, 0);
+    return (fmi3Status)pm_settle(c, st, 0);
 }
 
 /* ------------------------------------------------------------------------- */
@@ -1126,11 +551,8 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 currentCommunicationPoint,
 
 static fmi3Status unsupported(fmi3Instance inst, const char *fn, const char *why)
 {
-    Instance *c = inst;
-    if (!valid(c)) return fmi3Error;
-    if (c->state == ST_FATAL) return fmi3Fatal;
-    inst_log(c, fmi3Error, "%s: %s", fn, why);
-    return fmi3Error;
+    PmInstance *c = instance(inst);
+    return c ? (fmi3Status)pm_unsupported(c, fn, why) : fmi3Error;
 }
 
 #define NO_EVENTS "this FMU has no event mode (hasEventMode = false)"

@@ -57,6 +57,9 @@
 
 #include "fmi3Functions.h"
 
+#define HOST_NAME "fmu_run3"
+#include "host_common.h"
+
 #define MAX_FMUS 8
 #define MAX_VARS 256
 
@@ -107,14 +110,6 @@ typedef struct {
 static int g_logging_on, g_refused;
 static jmp_buf *g_expect_jump;
 
-#define DIE(code, ...)                                \
-    do {                                              \
-        fprintf(stderr, "fmu_run3: " __VA_ARGS__);    \
-        fputc('\n', stderr);                          \
-        fflush(stdout);                               \
-        exit(code);                                   \
-    } while (0)
-
 static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
                    fmi3String message)
 {
@@ -138,37 +133,6 @@ static void check(Fmu *f, fmi3Status st, const char *what)
 
 /* ------------------------------------------------------------------------ */
 /* modelDescription.xml: the two attributes a host needs to load it          */
-
-static char *slurp(const char *path)
-{
-    FILE *fp = fopen(path, "rb");
-    if (!fp) return NULL;
-    size_t cap = 1 << 16, n = 0;
-    char *buf = malloc(cap + 1);
-    for (size_t got; buf && (got = fread(buf + n, 1, cap - n, fp)) > 0;) {
-        n += got;
-        if (n == cap) buf = realloc(buf, (cap *= 2) + 1);
-    }
-    fclose(fp);
-    if (buf) buf[n] = '\0';
-    return buf;
-}
-
-static int xml_attr(const char *xml, const char *after, const char *attr, char *out, size_t cap)
-{
-    const char *p = after ? strstr(xml, after) : xml;
-    if (!p) return 0;
-    char key[128];
-    snprintf(key, sizeof key, " %s=\"", attr);
-    p = strstr(p, key);
-    if (!p) return 0;
-    p += strlen(key);
-    const char *q = strchr(p, '"');
-    if (!q || (size_t)(q - p) >= cap) return 0;
-    memcpy(out, p, (size_t)(q - p));
-    out[q - p] = '\0';
-    return 1;
-}
 
 static void describe(Fmu *f)
 {
@@ -228,16 +192,9 @@ static void load(Fmu *f)
 /* Returns 1 if the library is really gone from the process afterwards. */
 static int unload(Fmu *f)
 {
-    if (!f->lib) return 0;
-    if (dlclose(f->lib) != 0) DIE(1, "dlclose %s: %s", f->so, dlerror());
-    f->lib = NULL;
+    int gone = unload_library(&f->lib, f->so);
     memset(&f->api, 0, sizeof f->api);
-    void *still = dlopen(f->so, RTLD_NOW | RTLD_NOLOAD);
-    if (still) {
-        dlclose(still);
-        return 0;
-    }
-    return 1;
+    return gone;
 }
 
 /* ------------------------------------------------------------------------ */
@@ -389,29 +346,6 @@ static void run_loop(Fmu *fmus, int n, long loop, int together)
 
 /* ------------------------------------------------------------------------ */
 /* Command line                                                              */
-
-static double num(const char *s, const char *opt)
-{
-    char *end;
-    errno = 0;
-    double d = strtod(s, &end);
-    if (errno || end == s || *end) DIE(64, "%s: bad number '%s'", opt, s);
-    return d;
-}
-
-static fmi3ValueReference vr_num(const char *s, char **end, const char *opt)
-{
-    errno = 0;
-    unsigned long u = strtoul(s, end, 10);
-    if (errno || *end == s || u > 0xFFFFFFFFul) DIE(64, "%s: bad value reference '%s'", opt, s);
-    return (fmi3ValueReference)u;
-}
-
-static const char *take(int argc, char **argv, int *i)
-{
-    if (*i + 1 >= argc) DIE(64, "%s needs a value", argv[*i]);
-    return argv[++*i];
-}
 
 int main(int argc, char **argv)
 {
