@@ -43,3 +43,19 @@ def test_carlson_iterations_are_capped(call):
     with np.errstate(all="ignore"), pytest.raises(elliptic.EllipticConvergenceError,
                                                   match="did not converge"):
         call()
+
+
+@pytest.mark.parametrize("args", [(1e300, 1e300, 1e300, 1e300), (1e-200, 1e-200, 1e-200, 1e-200),
+                                  (1e150, 1e140, 1e145, 1e148), (1.0, 1.0, 1.0, 1e-300)])
+def test_carlson_rj_is_homogeneous_across_the_double_range(args):
+    """R_J(l x, l y, l z, l p) = l^(-3/2) R_J(x, y, z, p): the scaled evaluation equals the one
+    at unit scale to rounding (unscaled, R_J overflowed beyond ~1e102 and divided by zero below
+    ~1e-102). R_J(1, 1, 1, 1e-300) = 3 (R_C(1, 1e-300) - 1) / (1 - 1e-300), from
+    R_J(x, x, x, p) = 3 (R_C(x, p) - x^-1/2) / (x - p); mpmath 1.4.1 returns inf there."""
+    top = max(args)
+    unit = [a / top for a in args]
+    expected = elliptic.carlson_rj(*unit) * top ** -1.5
+    assert elliptic.carlson_rj(*args) == pytest.approx(expected, rel=4 * 2.0 ** -52, abs=0.0)
+    if args[3] == 1e-300:
+        closed = 3.0 * (elliptic.carlson_rc(1.0, 1e-300) - 1.0)
+        assert elliptic.carlson_rj(*args) == pytest.approx(closed, rel=8 * 2.0 ** -52)

@@ -63,9 +63,28 @@ def carlson_rf(x: float, y: float, z: float) -> float:
 
 
 def carlson_rj(x: float, y: float, z: float, p: float) -> float:
-    """R_J(x, y, z, p) for x, y, z >= 0 (at most one zero) and p > 0."""
+    """R_J(x, y, z, p) for x, y, z >= 0 (at most one zero) and p > 0.
+
+    R_J is homogeneous of degree -3/2, R_J(l x, l y, l z, l p) = l^(-3/2) R_J(x, y, z, p)
+    (Carlson 1995, sec. 2), and the duplication below forms products of degree 3 (alpha,
+    beta): unscaled they overflow for arguments beyond ~1e102 and underflow (a division by
+    zero) below ~1e-102. So the arguments are scaled by a power of 4, exactly, until the
+    largest lies in [1/2, 2), and the result by the matching power of 8 (bit for bit the
+    unscaled value wherever that neither overflows nor underflows)."""
+    given = (x, y, z, p)
+    top = max(given)
+    if 0.0 < top < math.inf:
+        e = math.frexp(top)[1] // 2          # top = f 4^e with f in [1/2, 2)
+        if e != 0:
+            x, y, z, p = (math.ldexp(v, -2 * e) for v in given)
+            return math.ldexp(_carlson_rj(x, y, z, p, given), -3 * e)
+    return _carlson_rj(x, y, z, p, given)
+
+
+def _carlson_rj(x: float, y: float, z: float, p: float, given) -> float:
+    """R_J by duplication; ``given``: the caller's arguments, for the error message."""
     total, fac = 0.0, 1.0
-    x0, y0, z0, p0 = x, y, z, p
+    x0, y0, z0, p0 = given
     for _ in range(CARLSON_MAX_ITER):
         sx, sy, sz = math.sqrt(x), math.sqrt(y), math.sqrt(z)
         lam = sx * (sy + sz) + sy * sz
