@@ -111,26 +111,62 @@ def _carlson_rj(x: float, y: float, z: float, p: float, given) -> float:
     return 3.0 * total + fac * series / (mean * math.sqrt(mean))
 
 
+def _delta2(k2: float, s: float, c: float) -> float:
+    """1 - k^2 sin^2 phi written as cos^2 phi + (1 - k^2) sin^2 phi: a sum of positive terms.
+
+    The difference 1 - k^2 s^2 cancels near phi = pi/2 as k^2 -> 1 (50 ulps lost at
+    k^2 = 1 - 1e-7, phi = pi/2 - 2e-3), the sum does not (1 - k^2 is exact for k^2 >= 1/2)."""
+    return c * c + (1.0 - k2) * (s * s)
+
+
 def ellip_f(phi: float, k2: float) -> float:
-    """Incomplete integral of the first kind F(phi | k^2), |phi| <= pi/2."""
+    """Incomplete integral of the first kind F(phi | k^2), |phi| <= pi/2 (DLMF 19.25.5)."""
     s, c = math.sin(phi), math.cos(phi)
-    return s * carlson_rf(c * c, 1.0 - k2 * s * s, 1.0)
+    return s * carlson_rf(c * c, _delta2(k2, s, c), 1.0)
 
 
 def ellip_pi_parts(phi: float, k2: float):
     """(s R_F, s^3 / 3, R_J arguments) shared by Pi(n; phi | k^2) for several n, |phi| <= pi/2."""
     s, c = math.sin(phi), math.cos(phi)
-    d = 1.0 - k2 * s * s
+    d = _delta2(k2, s, c)
     return s * carlson_rf(c * c, d, 1.0), s * s * s / 3.0, c * c, d, s * s
 
 
 def ellip_pi(n: float, phi: float, k2: float, parts=None) -> float:
     """Incomplete integral of the third kind Pi(n; phi | k^2) = int_0^phi dt / ((1 - n sin^2 t) sqrt(1 - k^2 sin^2 t)),
-    |phi| <= pi/2, n < 1."""
+    |phi| <= pi/2, n < 1, 0 <= k^2 < 1.
+
+    0 <= n < 1: F + (n/3) s^3 R_J(c^2, Delta^2, 1, p) (DLMF 19.25.14), with p = 1 - n s^2
+    formed as c^2 + (1 - n) s^2 (no cancellation as n s^2 -> 1). n < 0: that sum cancels
+    (F against a nearly equal negative term: ~sqrt(-n) ulps lost), so the characteristic is
+    moved into (k^2, 1) first (A&S 17.7.15): with N = (k^2 - n)/(1 - n),
+
+        Pi(n; phi) = A Pi(N; phi) + k^2/(k^2 - n) F(phi) + q atan(q (k^2 - n) s c / Delta),
+        A = -n (1 - k^2)/((1 - n)(k^2 - n)),   q = sqrt(-n / ((1 - n)(k^2 - n))),
+
+    terms of one sign, and 1 - N = (1 - k^2)/(1 - n) is formed without cancellation."""
     srf, s3, c2, d, s2 = parts if parts is not None else ellip_pi_parts(phi, k2)
     if s3 == 0.0:
         return srf
-    return srf + n * s3 * carlson_rj(c2, d, 1.0, 1.0 - n * s2)
+    if n >= 0.0:
+        return srf + n * s3 * carlson_rj(c2, d, 1.0, c2 + (1.0 - n) * s2)
+    one_minus_n, k2_minus_n = 1.0 - n, k2 - n
+    N = k2_minus_n / one_minus_n
+    A = -n * (1.0 - k2) / (one_minus_n * k2_minus_n)
+    q = math.sqrt(-n / (one_minus_n * k2_minus_n))
+    pi_N = srf + N * s3 * carlson_rj(c2, d, 1.0, c2 + (1.0 - k2) / one_minus_n * s2)
+    sc = math.copysign(math.sqrt(s2 * c2), s3)        # sin phi cos phi, odd in phi
+    return A * pi_N + k2 / k2_minus_n * srf + q * math.atan(q * k2_minus_n * sc / math.sqrt(d))
+
+
+def ellip_pi_complete(n: float, k2: float) -> float:
+    """Complete integral of the third kind Pi(n | k^2) = Pi(n; pi/2 | k^2), n < 1, 0 <= k^2 < 1.
+
+    :func:`ellip_pi` with sin = 1 and cos = 0 exactly (DLMF 19.25.2, and A&S 17.7.17 for
+    n < 0): at the double nearest pi/2, cos^2 phi = 3.7e-33, whose square root moves R_J by
+    ~sqrt(cos^2 phi / p) (1e-12 relative at n = 1 - 1e-9)."""
+    return ellip_pi(n, math.pi / 2, k2, parts=(carlson_rf(0.0, 1.0 - k2, 1.0), 1.0 / 3.0, 0.0,
+                                                1.0 - k2, 1.0))
 
 
 def agm_levels(k2: float) -> list:
@@ -226,7 +262,7 @@ class ThirdKindSeries:
         self.coef = 2.0 * G[:, 1:keep + 1] / self.k_w
         self.n_terms = keep
         # the complete integrals by Carlson: the series' mean must reproduce them
-        self.complete = [ellip_pi(n, math.pi / 2, k2) for n in ns]
+        self.complete = [ellip_pi_complete(n, k2) for n in ns]
         for m, c in zip(self.mean, self.complete):
             if abs(m * self.K - c) > 1e-12 * abs(c):
                 raise ValueError("third-kind series does not reproduce the complete integral")
