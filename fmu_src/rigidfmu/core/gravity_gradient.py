@@ -38,6 +38,7 @@ import math
 import numpy as np
 from numpy.polynomial import legendre as _legendre
 
+from .integrators import DEFAULT_MAX_STEPS, StepBudgetExceeded
 from .so3 import hat, quat_from_rotvec, quat_mul, quat_to_rot
 
 STAGES = 16
@@ -111,13 +112,22 @@ class GravityGradientAxisymmetric:
         """The number of steps advance(t_end) takes."""
         return steps_for(t_end - self.t, self.max_step())
 
-    def advance(self, t_end: float):
-        """Equal steps of at most max_step() to exactly t_end."""
+    def advance(self, t_end: float, max_steps: int | None = None):
+        """Equal steps of at most max_step() to exactly t_end.
+
+        More than ``max_steps`` steps (DEFAULT_MAX_STEPS if None) raise StepBudgetExceeded
+        before any step is taken: the count is known in advance."""
         span = t_end - self.t
         if span <= 0.0:
             return
         h_max = self.max_step()
         n = 1 if not math.isfinite(h_max) else max(1, math.ceil(span / h_max))
+        cap = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+        if n > cap:
+            raise StepBudgetExceeded(
+                f"the gravity-gradient scheme needs {n} steps for {span:g} s, more than {cap}",
+                self.t, float(n), f"steps of at most {h_max:.2g} s: {STEP_PHASE:g} rad of "
+                f"precession at |L|/I1 and a turn of at most {STEP_THETA:g} rad by the torque")
         t_start = self.t
         for i in range(n):
             t_next = t_end if i == n - 1 else t_start + span * (i + 1) / n

@@ -262,7 +262,7 @@ class SatelliteDynamics:
                 self._gg = GravityGradientAxisymmetric(
                     body.I1, body.I3, body.e, self.mu, self._orbit_positions,
                     max(self._epoch_rp, self.p.R_earth), rot.t, rot.R, rot.x)
-            self._gg.advance(t_stop)
+            self._gg.advance(t_stop, max_steps=self.max_steps)
             R, omega = self._gg.attitude()
         else:
             self._free = self._gg = None
