@@ -104,15 +104,26 @@ class AxisymmetricFreeBody:
 
 # --- heavy symmetric (Lagrange) top ------------------------------------------------------------
 
+ELLIPK_MAX_ITER = 60
+
+
 def ellipk(k2: float) -> float:
     """Complete elliptic integral of the first kind K(k), argument k^2, via the AGM:
-    K = pi / (2 AGM(1, sqrt(1 - k^2))) (Abramowitz & Stegun 17.6)."""
+    K = pi / (2 AGM(1, sqrt(1 - k^2))) (Abramowitz & Stegun 17.6), 0 <= k^2 < 1.
+
+    Ends when a and b are within 8 ulps: once they have met, rounding keeps them one or two
+    ulps apart for ever (a test against 1e-16 a, below one ulp, never passed for ~0.3 % of
+    k^2), and by quadratic convergence a gap of 8 ulps leaves K exact to rounding. Written
+    apart from core.elliptic on purpose: the tests' oracle of the nutation period."""
+    if not 0.0 <= k2 < 1.0:
+        raise ValueError(f"ellipk needs 0 <= k^2 < 1, got k^2 = {k2!r}")
     a, b = 1.0, math.sqrt(1.0 - k2)
-    for _ in range(60):
+    for _ in range(ELLIPK_MAX_ITER):
         a, b = 0.5 * (a + b), math.sqrt(a * b)
-        if abs(a - b) <= 1e-16 * a:
-            break
-    return math.pi / (2.0 * a)
+        if abs(a - b) <= 8.0 * 2.220446049250313e-16 * a:
+            return math.pi / (2.0 * a)
+    raise ArithmeticError(f"ellipk: the AGM did not converge in {ELLIPK_MAX_ITER} passes for "
+                          f"k^2 = {k2!r}")
 
 
 @dataclass
