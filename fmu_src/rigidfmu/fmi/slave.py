@@ -36,6 +36,7 @@ from pythonfmu.variables import Boolean, Integer, Real
 from ..core.integrators import StepBudgetExceeded
 from .lifecycle import FmuError, TableLifecycle
 from .table import DIMS, UNITS, Var, expand
+from .unforeseen import guard_class
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
@@ -69,6 +70,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         experiment = getattr(cls, "EXPERIMENT", None)
         if experiment is not None:
             cls.default_experiment = DefaultExperiment(**experiment)
+        guard_class(cls)         # a model's own FMI methods report unforeseen exceptions too
 
     # Internal steps one fmi2DoStep may take (~0.3-0.9 ms each): bounds the time of a call. A
     # longer step is discarded (fmi2Discard) with the step length that would be accepted.
@@ -476,3 +478,8 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             attrib = ordered
         root.attrib.clear()
         root.attrib.update(attrib)
+
+
+# every method the native layer calls reports an exception the model did not foresee as
+# fmi2Error naming it and the call (rigidfmu.fmi.unforeseen)
+guard_class(TableSlave, inherited=True)

@@ -34,6 +34,7 @@ from pythonfmu3 import (Boolean, DefaultExperiment, Dimension, Fmi3Causality, Fm
 
 from ..fmi.lifecycle import FmuError, TableLifecycle
 from ..fmi.table import DIMS, UNITS, Var, scalar_name
+from ..fmi.unforeseen import as_failure
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
@@ -61,13 +62,18 @@ def _native_entry(method):
     instance under the host and crashes the process a few refusals later. An exception on its
     way out therefore gives each of the three one reference for that extra release. (Should a
     later pythonfmu3 clear the pointers, this costs one leaked instance per exception.)"""
+    call = "fmi3" + "".join(word.title() for word in method.__name__.split("_"))
+
     @functools.wraps(method)
     def wrapper(self, *args, **kwargs):
         try:
             return method(self, *args, **kwargs)
-        except BaseException:
+        except BaseException as exc:
             for obj in (type(self), self, self.log_queue):
                 _incref(obj)
+            if isinstance(exc, Exception) and not isinstance(exc, FmuError):
+                # not foreseen: logged (as fmi3Fatal, by that layer) with its name and the call
+                raise as_failure(call, exc, self, error=FmuRefusal) from exc
             raise
     return wrapper
 
@@ -242,7 +248,8 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                 self.time = t_end
                 self._outputs_to_attributes(out)
             self._check_finite(("output",), f"at t = {t_end!r} s")
-        except FmuError as exc:
+        except Exception as exc:       # FmuError, or one not foreseen: named with the call
+            exc = as_failure("fmi3DoStep", exc, self)
             status = Fmi3Status(exc.fmi_status)
             self.log(str(exc), status=status)
             return Fmi3StepResult(status=status)
