@@ -89,15 +89,16 @@ def rc_ref(x, y):
         return mp.elliprc(mp.mpf(x), mp.mpf(y))
 
 
-def ulps(value, ref) -> float:
-    """|value - ref| / |ref| in units of 2^-52 (inf for a non-finite value)."""
+def ulps(value, ref, floor=0.0) -> float:
+    """|value - ref| / max(|ref|, floor) in units of 2^-52 (inf for a non-finite value)."""
     if not math.isfinite(value):
         return math.inf
     with mp.workdps(DPS):
         ref = mp.mpf(ref)
-        if ref == 0:
+        scale = max(abs(ref), mp.mpf(floor))
+        if scale == 0:
             return 0.0 if value == 0.0 else math.inf
-        return float(abs(mp.mpf(value) - ref) / abs(ref)) / EPS
+        return float(abs(mp.mpf(value) - ref) / scale) / EPS
 
 
 # --- the samplers ----------------------------------------------------------------------------
@@ -264,7 +265,15 @@ def third_kind(w: Worst, region: str, count: int, rng: random.Random):
         for tau in (rng.uniform(-1.0, 1.0) * two_k, rng.uniform(0.0, 1e4) * two_k):
             values = series(tau)
             for n, v in zip(ns, values.tolist()):
-                w.add("ThirdKindSeries", region, "ours", ulps(v, series_ref(n, tau, k2)), (n, tau, k2))
+                w.add("ThirdKindSeries (rel. to max(|P|, P(K)))", region, "ours",
+                      series_ulps(n, tau, k2, v), (n, tau, k2))
+
+
+def series_ulps(n: float, tau: float, k2: float, value: float) -> float:
+    """The series' error relative to max(|P_n(tau)|, P_n(K) = Pi(n | k^2)): it is accurate to a
+    fraction of the integrand's scale per unit of tau, so near tau = 0, where P ~ tau, a relative
+    error would only measure how small tau is."""
+    return ulps(value, series_ref(n, tau, k2), floor=pi_complete_ref(n, k2))
 
 
 def main(argv=None) -> int:

@@ -189,9 +189,9 @@ def test_carlson_rj_is_homogeneous_across_the_double_range(args):
 @pytest.mark.parametrize("region", acc.K2_REGIONS)
 def test_third_kind_series_against_mpmath(region):
     """P_n(tau) = int_0^tau dt / (1 - n sn^2) for a top's two characteristics, within a period and
-    1e4 periods out. The series is accurate to ~1e-16 of the integrand's largest value per unit
-    of tau: relative to P that is ~eps max(1, 1/(1 - n)) / mean(1/(1 - n sn^2)), which grows
-    like 1/sqrt(1 - n) as n -> 1 and like sqrt(1 - n) as n -> -inf; so does the bound.
+    1e4 periods out, relative to max(|P|, Pi(n | k^2)) (acc.series_ulps: the series is accurate
+    to a fraction of the integrand's scale per unit of tau). Measured: <= 200 ulps for n <= 0.999
+    and n >= -1e4 (the table); the bound is 1024.
     A characteristic within ~1e-4 of 1, or below ~-1e5 with k^2 near 1, may refuse: the
     integrand is then so sharply peaked that 32768 samples do not resolve it (a named
     ValueError; lagrange_flow then integrates instead, see the campaign scenarios/fuzz.py)."""
@@ -203,9 +203,8 @@ def test_third_kind_series_against_mpmath(region):
         two_k = acc.period(k2)
         for tau in (rng.uniform(-1.0, 1.0) * two_k, rng.uniform(0.0, 1e4) * two_k):
             for n, value in zip(ns, series(tau).tolist()):
-                bound = 32.0 * max(math.sqrt(1.0 - n), 1.0 / math.sqrt(1.0 - n))
-                err = acc.ulps(value, acc.series_ref(n, tau, k2))
-                assert err <= bound, f"n, tau, k2 = {n!r}, {tau!r}, {k2!r}: {err:.3g} ulps"
+                err = acc.series_ulps(n, tau, k2, value)
+                assert err <= 1024, f"n, tau, k2 = {n!r}, {tau!r}, {k2!r}: {err:.3g} ulps"
                 done += 1
     assert done == 24
 
