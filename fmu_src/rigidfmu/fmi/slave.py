@@ -226,11 +226,17 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         except StepBudgetExceeded as exc:
             raise self._too_long(step_size, exc) from None
 
+    # The advised step is this fraction of what the budget covers at the current internal step
+    # size: the error control may shrink the steps during the step (a top falling through its
+    # lowest point speeds up), and advice that is refused again is no advice (seen: 2.08 s
+    # advised for a budget-exact 2.08 s, then refused half-way).
+    ADVICE_MARGIN = 0.5
+
     def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
         n = self.MAX_INTERNAL_STEPS
         advice = "(the results do not depend on the communication step)"
         if exc.estimate is not None:
-            ok = step_size * n / exc.estimate
+            ok = self.ADVICE_MARGIN * step_size * n / exc.estimate
             return FmuDiscard(
                 f"fmi2DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
                 f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
@@ -238,7 +244,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                 f"(fmi2SetFMUstate) and use communication steps of at most {ok:.3g} s {advice}"
                 f"{self.extreme_values_hint()}")
         self.discarded = True
-        done = exc.t_reached - self.time
+        done = self.ADVICE_MARGIN * (exc.t_reached - self.time)
         limit = f"of at most {done:.3g} s" if done > 0.0 else "much shorter than that"
         return FmuDiscard(
             f"fmi2DoStep: a communication step of {step_size:g} s from t = {self.time!r} s took "
