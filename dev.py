@@ -5,6 +5,8 @@
     python3 dev.py test    build the FMUs and run the whole test suite
     python3 dev.py build   only build the FMUs into build/
     python3 dev.py bench   the speed and accuracy benchmark (results/benchmark.json)
+    python3 dev.py fuzz    the campaign over random valid inputs, each run in its own process
+                           under time and memory limits (results/fuzz.json)
 
 Each command creates the virtual environment ``.venv`` on first use and
 installs the project into it (again whenever pyproject.toml changes).
@@ -44,6 +46,7 @@ def main(argv: list[str]) -> int:
         "test": ["-m", "pytest", str(ROOT / "tests")],
         "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
         "bench": [str(ROOT / "scenarios" / "benchmark.py")],
+        "fuzz": [str(ROOT / "scenarios" / "fuzz.py")],
     }
     if not argv or argv[0] not in commands:
         print(__doc__)
