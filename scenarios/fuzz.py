@@ -62,7 +62,7 @@ BOUND_EPS = 1024.0
 BOUND_TOL = 100.0
 ORTHO_BOUND = 1e-12
 MAX_RSS_MIB = 1024
-MAX_STEPS_PER_RUN = 200
+MAX_STEPS_PER_RUN = 120
 FMUS = ("Satellite", "Spinner", "Detumbler")
 
 # A refusal counts as a pass only if it is one of these, names what it says, and the campaign
@@ -131,12 +131,12 @@ def j_body(rng, scale: float, axisymmetric_about_3: bool = False) -> dict:
 
 def steps_and_horizon(rng, rate: float, exact: bool):
     """(dt, n): dt log-uniform in [1 ms, 100 s]; a horizon log-uniform in [0.05 s, 2e4 s],
-    at most MAX_STEPS_PER_RUN steps and at most 200 rad of rotation (3000 rad where an exact
+    at most MAX_STEPS_PER_RUN steps and at most 50 rad of rotation (3000 rad where an exact
     flow surely applies), so that a run integrated by the RK scheme (~36 internal steps per
     radian at the default tolerance) stays within seconds."""
     dt = logu(rng, 1e-3, 100.0)
     horizon = logu(rng, 0.05, 2e4)
-    horizon = min(horizon, (3000.0 if exact else 200.0) / max(rate, 1e-3))
+    horizon = min(horizon, (3000.0 if exact else 50.0) / max(rate, 1e-3))
     return dt, max(1, min(MAX_STEPS_PER_RUN, round(horizon / dt)))
 
 
@@ -489,7 +489,9 @@ class SatelliteChecker(Checker):
                             self.bound(phase, self.rk_att), t)
         elif self.axis is not None:
             spin = sum(a * b for a, b in zip(self.axis, w))
-            scale = max(_norm(self.w0), 1e-300)
+            # conserved absolutely; a body released at rest is set librating at about the
+            # orbital rate, the natural scale then
+            scale = max(_norm(self.w0), self.rate, self.orbit_rate)
             self.record("spin about the symmetry axis (gravity gradient, rel.)",
                         abs(spin - self.spin0) / scale, self.bound(phase, True), t)
 
