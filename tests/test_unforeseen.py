@@ -24,6 +24,15 @@ import numpy.fft
 numpy.fft.rfft([1.0, 2.0])          # numpy imports its FFT module lazily: map it before the limit
 from test_fmu_state import Fmu, listening, status_of
 f = Fmu(sys.argv[1])
+
+
+def report_and_reset(inst, status, log):
+    print("STATUS", status)
+    print(log.text())
+    inst.reset()
+    f.start(inst, {{}})
+    inst.doStep(0.0, 0.01)
+    print("RESET OK", f.get(inst, "E"))
 """
 
 RECURSION = PRELUDE + """
@@ -35,12 +44,7 @@ with listening() as log:
     sys.setrecursionlimit(len(inspect.stack()) + 12)
     status = status_of(inst.doStep, 0.01, 0.01)
     sys.setrecursionlimit(old)
-    print("STATUS", status)
-    print(log.text())
-    inst.reset()
-    f.start(inst, {})
-    inst.doStep(0.0, 0.01)
-    print("RESET OK", f.get(inst, "E"))
+    report_and_reset(inst, status, log)
 """
 
 MEMORY = PRELUDE + """
@@ -58,12 +62,7 @@ with listening() as log:
     resource.setrlimit(resource.RLIMIT_AS, (vm_size() + 64 * 1024, resource.RLIM_INFINITY))
     status = status_of(inst.doStep, 0.01, 0.01)
     resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
-    print("STATUS", status)
-    print(log.text())
-    inst.reset()
-    f.start(inst, {})
-    inst.doStep(0.0, 0.01)
-    print("RESET OK", f.get(inst, "E"))
+    report_and_reset(inst, status, log)
 """
 
 
