@@ -87,3 +87,35 @@ def test_memory_error_is_named_with_the_call(spinner_fmu):
     assert "fmi2DoStep: MemoryError: Unable to allocate" in out
     assert "did not foresee" in out
     assert "RESET OK" in out
+
+
+def test_the_memory_a_failed_call_held_in_its_locals_is_released_before_the_message():
+    """The AGM that never ended grew a list until the memory ran out; its frames, kept alive by
+    the traceback, still held it while the message was formatted ("Python exception (no
+    details)"). The guard clears the frames' locals first; the message still names the place."""
+    import gc
+    import weakref
+
+    from rigidfmu.fmi.unforeseen import FmuFailure, guard
+
+    class Hog:
+        pass
+
+    refs = []
+
+    def grows(self):
+        hog = Hog()
+        hog.data = bytearray(50 << 20)
+        refs.append(weakref.ref(hog))
+        raise MemoryError("no more")
+
+    wrapped = guard("fmi2DoStep", grows)
+    try:
+        wrapped(None)
+    except FmuFailure as exc:
+        gc.collect()
+        assert refs[0]() is None                   # freed while the exception is still alive
+        assert str(exc).startswith("fmi2DoStep: MemoryError: no more (test_unforeseen.py:")
+        assert "in grows); an exception the model did not foresee" in str(exc)
+    else:
+        raise AssertionError("no FmuFailure")

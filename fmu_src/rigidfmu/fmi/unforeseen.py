@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import os
+import traceback
 
 from .lifecycle import FmuError
 
@@ -57,10 +58,10 @@ def where(exc: BaseException) -> str:
     return f"{os.path.basename(code.co_filename)}:{tb.tb_lineno} in {code.co_name}"
 
 
-def describe(call: str, exc: BaseException, hint: str = "") -> str:
+def describe(call: str, exc: BaseException, hint: str = "", loc: str | None = None) -> str:
     """'fmi2DoStep: MemoryError: ... (file.py:12 in f); <ADVICE><hint>'."""
     text = str(exc)
-    loc = where(exc)
+    loc = where(exc) if loc is None else loc
     return (f"{call}: {type(exc).__name__}{': ' + text if text else ''}"
             f"{' (' + loc + ')' if loc else ''}; {ADVICE}{hint}")
 
@@ -75,12 +76,16 @@ def as_failure(call: str, exc: Exception, slave=None, error=FmuFailure) -> FmuEr
     ``error`` (FmuFailure or a subclass) describing it, with the slave's extreme-values hint."""
     if isinstance(exc, FmuError):
         return exc
+    loc = where(exc)
+    # the frames' locals may hold what exhausted the memory (a list grown without bound):
+    # release them before formatting anything (the traceback keeps only code and line)
+    traceback.clear_frames(exc.__traceback__)
     try:
         hint = slave.extreme_values_hint() if slave is not None else ""
     except Exception:            # the hint reads the parameters; it must not hide the failure
         hint = ""
     try:
-        return error(describe(call, exc, hint))
+        return error(describe(call, exc, hint, loc))
     except MemoryError:
         return error(_FALLBACK.get(call, f"{call}: {ADVICE}"))
 
