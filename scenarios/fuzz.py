@@ -133,10 +133,15 @@ def steps_and_horizon(rng, rate: float, exact: bool):
     """(dt, n): dt log-uniform in [1 ms, 100 s]; a horizon log-uniform in [0.05 s, 2e4 s],
     at most MAX_STEPS_PER_RUN steps and at most 50 rad of rotation (3000 rad where an exact
     flow surely applies), so that a run integrated by the RK scheme (~36 internal steps per
-    radian at the default tolerance) stays within seconds."""
+    radian at the default tolerance) stays within seconds; where the RK scheme may integrate,
+    a step is no longer than that horizon either (50 rad: still beyond one call's budget, so
+    refusals and their advice are exercised), else one step of 100 s at 60 rad/s would be
+    200,000 internal steps, answered in 400 refusals: minutes of work for one run."""
     dt = logu(rng, 1e-3, 100.0)
     horizon = logu(rng, 0.05, 2e4)
     horizon = min(horizon, (3000.0 if exact else 50.0) / max(rate, 1e-3))
+    if not exact:
+        dt = min(dt, horizon)
     return dt, max(1, min(MAX_STEPS_PER_RUN, round(horizon / dt)))
 
 
