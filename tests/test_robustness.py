@@ -54,6 +54,11 @@ PROPERTY = settings(derandomize=True, deadline=None, database=None,
 
 
 
+def every(res: dict, n: int) -> dict:
+    """Every n-th sample of a run() result (a finer communication step, compared on a coarser grid)."""
+    return {k: v[::n] for k, v in res.items()}
+
+
 def run(fmu, start, stop, dt, tol=None, inputs=None):
     """Run at the low-level API; returns (status, {name: array} of outputs, log).
 
@@ -469,13 +474,13 @@ BATTERY = textwrap.dedent('''
             i.freeInstance()
         for key, start in cfg["huge"].items():
             h = fmu.start(fmu.new("huge"), start)
-            h.doStep(0.0, 1.0)
+            h.doStep(0.0, 0.01)                       # 10 rad at 1e3 rad/s: within one call's budget
             saved = h.getFMUstate()
-            rec(f"1e6 s step: {key}", h.doStep, 1.0, 1e6)
+            rec(f"1e6 s step: {key}", h.doStep, 0.01, 1e6)
             out[f"1e6 s step: {key}: outputs"] = h.getReal(fmu.real_out)
             if out[f"1e6 s step: {key}"][0] == 2:
                 h.setFMUstate(saved)                  # a master rolls back and retries shorter
-                rec(f"1e6 s step: {key}: retry", h.doStep, 1.0, 1e-3)
+                rec(f"1e6 s step: {key}: retry", h.doStep, 0.01, 1e-3)
             h.freeFMUstate(saved)
             h.freeInstance()
         for i in (s, ref, fresh):
@@ -683,10 +688,11 @@ def test_satellite_spinning_at_1e3_rad_s(sat):
     R = mat(res, "R")
     assert max(rotation_angle(Ri.T @ body.R(t)) for t, Ri in zip(np.arange(11.0), R)) <= 1e-9
     assert rel_drift(res["T_rot"]) <= 1e-13 and rel_drift(col(res, "L_spin")) <= 1e-13
-    status, rk, log = run(sat, {**start, "integrator": 1}, 0.05, 0.025)
+    # the RK at 1e3 rad/s: 0.01 s (10 rad) per call keeps within the step budget
+    status, rk, log = run(sat, {**start, "integrator": 1}, 0.05, 0.01)
     assert status == 0, text(log)
     R = mat(rk, "R")
-    assert max(rotation_angle(Ri.T @ body.R(t)) for t, Ri in zip([0.0, 0.025, 0.05], R)) <= 1e-8
+    assert max(rotation_angle(Ri.T @ body.R(t)) for t, Ri in zip(np.arange(6) * 0.01, R)) <= 1e-8
     assert rel_drift(rk["T_rot"]) <= 1e-9 and rel_drift(col(rk, "L_spin")) <= 1e-9
     assert np.max(rk["R_orth_err"]) <= 1e-12
 
@@ -697,16 +703,18 @@ SPIN_1E3 = {"omega0": 1e3, "theta0": 0.7, "psidot0": 0.5}
 @pytest.fixture(scope="module")
 def spinner_1e3_reference(spin):
     """The top at 1e3 rad/s by the Lie-group RK at tolerance 1e-12: the reference."""
-    status, res, log = run(spin, {**SPIN_1E3, "integrator": 1}, 0.2, 0.05, tol=1e-12)
+    # 5 ms (5 rad) per call at tolerance 1e-12 keeps within the step budget; sampled every 50 ms
+    status, res, log = run(spin, {**SPIN_1E3, "integrator": 1}, 0.2, 0.005, tol=1e-12)
     assert status == 0, text(log)
-    return res
+    return every(res, 10)
 
 
 def test_spinner_spinning_at_1e3_rad_s(spin, spinner_1e3_reference):
     status, exact, log = run(spin, SPIN_1E3, 0.2, 0.05)
     assert status == 0, text(log)
-    status, rk, log = run(spin, {**SPIN_1E3, "integrator": 1}, 0.2, 0.05)
+    status, rk, log = run(spin, {**SPIN_1E3, "integrator": 1}, 0.2, 0.01)   # the step budget
     assert status == 0, text(log)
+    rk = every(rk, 5)                                 # the 50 ms points
     for res in (exact, rk):
         w = col(res, "omega")
         J = mat(res, "J_o")[0]
@@ -791,8 +799,9 @@ def test_highly_eccentric_orbit_closes_and_rk_agrees(sat):
     # the plain coupled DP5(4) through the periapsis pass (from the apoapsis, no spin)
     start = orbit_start(rp, e, {"integrator": 1, **vec("omega0", [0, 0, 0])}, at_apoapsis=True)
     st_exact, ex, _ = run(sat, {**start, "integrator": 0}, T / 2, T / 20)
-    st_rk, rk, log = run(sat, start, T / 2, T / 20)
+    st_rk, rk, log = run(sat, start, T / 2, T / 2000)   # the periapsis pass within the step budget
     assert st_exact == 0 and st_rk == 0, text(log)
+    rk = every(rk, 100)
     assert np.max(np.linalg.norm(col(ex, "r") - col(rk, "r"), axis=1)) <= 1e-7 * a
     assert max(orbit_invariants(rk)) <= 1e-9
 
