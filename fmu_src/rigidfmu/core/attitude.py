@@ -146,7 +146,7 @@ class GravityGradientPrecession:
         return gravity_gradient.steps_for(span, h)
 
     def advance(self, t_stop: float, max_steps=None):
-        self.gg.advance(t_stop)
+        self.gg.advance(t_stop, max_steps=max_steps)
         R, omega = self.gg.attitude()
         _set_attitude(self.rot, t_stop, R, omega)
 
