@@ -111,7 +111,8 @@ class Slave:
 def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float = STOP_TIME,
               omega_stop: float | None = OMEGA_STOP, satellite_start: dict | None = None,
               controller_start: dict | None = None, ordering: str = "gauss-seidel",
-              tolerance: float | None = None, exchange_in_init_mode: bool = False) -> np.ndarray:
+              tolerance: float | None = None, exchange_in_init_mode: bool = False,
+              exchange_initial_values: bool = True) -> np.ndarray:
     """Co-simulate Satellite + Detumbler from t = 0 with communication step ``step``.
 
     ``omega_stop=None`` runs to ``stop_time`` regardless of |omega|. ``tolerance``
@@ -124,6 +125,11 @@ def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float
     compute their outputs only at fmi2ExitInitializationMode, so the controller
     then sees the Satellite's pre-initialization omega (0) and the first step is
     torque-free (see the container notes below).
+    ``exchange_initial_values=False`` exchanges nothing before the first step: the
+    connected inputs keep the FMUs' start values (0) until the first step's
+    outputs are copied, as fmpy.ssp's simulate_ssp does (its connectors start at
+    0); with the Jacobi ordering the first two steps then hold law(0) (no torque
+    for omega_ref = 0).
 
     Returns a structured array with the fields of ``FIELDS``.
     """
@@ -154,6 +160,10 @@ def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float
             sat.set(TAU_EXT, ctrl.get(TAU))
             sat.inst.exitInitializationMode()
             ctrl.inst.exitInitializationMode()
+        elif not exchange_initial_values:
+            sat.inst.exitInitializationMode()
+            ctrl.inst.exitInitializationMode()
+            omega_in = ctrl.get(OMEGA)               # the controller's input keeps its start value
         else:
             sat.inst.exitInitializationMode()
             omega_in = sat.get(OMEGA)                # omega(t0)
