@@ -13,6 +13,7 @@ import argparse
 import hashlib
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -26,6 +27,7 @@ from build_native import RECORD_NAME, compile_wrapper, install_into_fmu, python_
 
 PACKAGE = HERE / "rigidfmu"
 DEFAULT_DEST = HERE.parent / "build"
+SSP_SCRIPT = HERE.parent / "scenarios" / "ssp.py"   # writes the detumble loop's SSP package
 
 # model identifier -> (module inside rigidfmu, class name)
 MODELS = {
@@ -325,6 +327,9 @@ def main(argv=None) -> int:
                         help="do not store this interpreter in the FMUs (resources/" + RECORD_NAME
                              + "): for FMUs handed to other machines without this machine's "
                              "paths; C hosts then need RIGIDFMU_PYTHON or a python3 with numpy")
+    parser.add_argument("--no-ssp", action="store_true",
+                        help="do not write <dest>/Detumble.ssp (the Satellite + Detumbler loop as "
+                             "an SSP 1.0 package, written when both FMUs are built)")
     parser.add_argument("--fmi3", action="store_true",
                         help=f"build the FMI 3.0 variants ({', '.join(MODELS_FMI3)}) into "
                              f"<dest>/{FMI3_SUBDIR}/ instead")
@@ -341,8 +346,14 @@ def main(argv=None) -> int:
         README.write_text(readme_with_tables(README.read_text()))
         print(f"updated the variable tables in {README}")
         return 0
-    for fmu in build_all(args.dest, args.models or None, record_python=not args.no_python_record):
+    built = build_all(args.dest, args.models or None, record_python=not args.no_python_record)
+    for fmu in built:
         print(f"built {fmu}")
+    loop = {"Satellite", "Detumbler"} <= {f.stem for f in built}
+    if loop and not args.no_ssp and SSP_SCRIPT.is_file():
+        # the detumble loop as an SSP package next to its FMUs; scenarios/ssp.py defines the
+        # system (from scenarios/cosim.py), so it runs as that script, in its own process
+        subprocess.run([sys.executable, str(SSP_SCRIPT), "--fmus", str(args.dest)], check=True)
     return 0
 
 
