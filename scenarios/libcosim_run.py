@@ -18,19 +18,39 @@ structured array (``time`` and one field per variable: ``omega[1]`` for a
 single FMU, ``satellite.omega[1]`` for a system). Only Real and Integer
 variables can be observed that way (libcosim has no Boolean time series).
 
-libcosim's own faults this module works around or reports (libcosimpy 0.0.6,
-libcosim 0.11):
-- a slave that returns fmi2Error during initialization makes libcosim throw in
-  a worker thread, which aborts the whole process (SIGABRT); a refused step
-  likewise. Run it through :func:`in_child`, which starts a child process,
-  bounds it in time and turns such an end into a :class:`LibcosimError` that
-  carries libcosim's log (where our FMU's message appears) and the signal;
-- libcosimpy's ``time_series_real_samples`` trims its result by counting step
-  numbers equal to 0 and so drops the last sample whenever step 0 is read;
-  we call ``cosim_observer_slave_get_real_samples`` directly and use the count
-  it returns;
-- its CSV file observer writes names with commas (``R[1,1]``) unquoted; the
-  CSV written here quotes every name (fmpy's ``write_csv``).
+What libcosim does with our FMUs' refusals (measured, libcosimpy 0.0.6 =
+libcosim 0.11): it instantiates them with logging on and reports an FMU's last
+message as the error text; with debug logging on our FMUs send the Python
+traceback after the refusal's message, so that text is the traceback, ending
+with the refusal (``... FmuError: K = -1.0 is invalid: valid range is > 0
+N.m.s``).
+- fmi2Error during initialization (a refused parameter or input): libcosim
+  throws ``cosim::error("Model error: ...")`` in a worker thread, nothing
+  catches it, and the whole process aborts (std::terminate, SIGABRT, exit 134
+  in a shell) after printing ``terminate called after throwing an instance of
+  'cosim::error'`` and the text above to standard error;
+- fmi2Error in a step: ``simulate_until`` returns false, the last error reads
+  ``Simulation error: <instance>: Model error: <text>``, the process lives on;
+- fmi2Discard (a step longer than the FMU's step budget): ``simulate_until``
+  fails with ``Simulation error: <instance>: Step not complete``; the FMU's
+  message (the longest step it accepts) appears only at libcosim's debug level.
+So run libcosim through :func:`in_child` / :func:`in_children`: a child process,
+bounded in time, whose abort, failure or time-out becomes a
+:class:`LibcosimError` carrying the child's log and how it ended.
+
+libcosimpy's own faults worked around here:
+- its ``time_series_real_samples`` trims its result by counting step numbers
+  equal to 0 and so drops the last sample whenever step 0 is read; we call
+  ``cosim_observer_slave_get_real_samples`` directly and use the count it returns;
+- ``CosimLocalSlave`` of a file it cannot load is a null slave that
+  ``add_local_slave`` would pass on (a segfault): checked before;
+- libcosim's CSV file observer writes names with commas (``R[1,1]``) unquoted;
+  the CSV written here quotes every name (fmpy's ``write_csv``).
+
+Times are nanoseconds in libcosim: it passes an FMU ``t_k = k h`` and the step
+``t_(k+1) - t_k`` computed from the nanosecond counts in double, which differs
+from ``h`` (and from fmpy's ``(k+1) h - k h``) at round-off; with the same step
+sequence fmpy gives libcosim's results bit for bit (tests/test_libcosim.py).
 """
 from __future__ import annotations
 
@@ -127,7 +147,8 @@ class _Execution:
             for name in names:
                 vr, typ = self.var(slave, name)
                 if typ != T.REAL:
-                    raise TypeError(f"{slave}.{name}: only Real variables are recorded ({typ.name})")
+                    raise TypeError(f"{slave}.{name}: only Real variables are recorded "
+                                    f"({typ.name})")
                 observer.start_time_series(self.index[slave], vr, typ)
                 watched.append((slave, name, vr))
         if not self.ex.simulate_until(_ns(stop_time, "stop_time")):
@@ -238,7 +259,8 @@ def _ssd_experiment(ssp) -> dict:
     exp = root.find("{http://ssp-standard.org/SSP1/SystemStructureDescription}DefaultExperiment")
     algo = None if exp is None else exp.find(
         ".//{http://opensimulationplatform.com/SSP/OSPAnnotations}FixedStepAlgorithm")
-    return {"stop": None if exp is None or exp.get("stopTime") is None else float(exp.get("stopTime")),
+    stop = None if exp is None else exp.get("stopTime")
+    return {"stop": None if stop is None else float(stop),
             "step": None if algo is None else float(algo.get("baseStepSize"))}
 
 
@@ -250,21 +272,29 @@ RUNS = {"fmu": simulate_fmu, "detumble": simulate_detumble, "ssp": simulate_ssp}
 def in_child(kind: str, timeout: float = CHILD_TIMEOUT, **kwargs) -> np.ndarray:
     """Run ``RUNS[kind](**kwargs)`` in a child process (libcosim may abort its process) and
     return its result; a failure, abort or time-out becomes a LibcosimError with the child's
-    log. kwargs must be JSON-serialisable (paths are passed as strings)."""
-    spec = json.dumps({"kind": kind, "kwargs": {k: str(v) if isinstance(v, Path) else v
-                                                 for k, v in kwargs.items()}})
+    log. kwargs must be JSON-serialisable (paths may be Path objects)."""
+    return in_children([(kind, kwargs)], timeout)[0]
+
+
+def in_children(jobs: list[tuple[str, dict]], timeout: float = CHILD_TIMEOUT) -> list[np.ndarray]:
+    """Several runs ``(kind, kwargs)`` one after the other in one child process (one start-up
+    instead of one per run); any failure fails them all, as in :func:`in_child`."""
+    spec = json.dumps([{"kind": kind, "kwargs": {k: str(v) if isinstance(v, Path) else v
+                                                  for k, v in kwargs.items()}}
+                       for kind, kwargs in jobs])
+    what = "libcosim " + ", ".join(kind for kind, _ in jobs) + " run" + "s" * (len(jobs) > 1)
     with tempfile.TemporaryDirectory(prefix="libcosim_") as tmp:
-        out = Path(tmp) / "result.npy"
+        out = Path(tmp) / "results.npz"
         try:
             proc = subprocess.run([sys.executable, __file__, "--child", spec, str(out)],
                                   capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired as exc:
-            raise LibcosimError(f"libcosim {kind} run did not end within {timeout:g} s; "
-                                f"its log:\n{_tail(exc.stderr)}") from None
+            raise LibcosimError(f"{what} did not end within {timeout:g} s; its log:\n"
+                                f"{_tail(exc.stderr)}") from None
         if proc.returncode != 0:
-            raise LibcosimError(f"libcosim {kind} run {_how(proc.returncode)}; its log:\n"
-                                f"{_tail(proc.stderr)}")
-        return np.load(out)
+            raise LibcosimError(f"{what} {_how(proc.returncode)}; its log:\n{_tail(proc.stderr)}")
+        with np.load(out) as results:
+            return [results[str(i)] for i in range(len(jobs))]
 
 
 def _how(returncode: int) -> str:
@@ -286,13 +316,14 @@ def _tail(text, lines: int = 40) -> str:
 def _child(spec: str, out: str) -> int:
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     log_output_level(CosimLogLevel.INFO)
-    job = json.loads(spec)
-    try:
-        res = RUNS[job["kind"]](**job["kwargs"])
-    except (LibcosimError, KeyError, TypeError, ValueError) as exc:
-        print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    np.save(out, res)
+    results = {}
+    for i, job in enumerate(json.loads(spec)):
+        try:
+            results[str(i)] = RUNS[job["kind"]](**job["kwargs"])
+        except (LibcosimError, KeyError, TypeError, ValueError) as exc:
+            print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+    np.savez(out, **results)
     return 0
 
 

@@ -130,7 +130,8 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
     connections = ET.SubElement(system, _q("ssd", "Connections"))
     for a, ac, b, bc in CONNECTIONS:
         ET.SubElement(connections, _q("ssd", "Connection"),
-                      {"startElement": a, "startConnector": ac, "endElement": b, "endConnector": bc})
+                      {"startElement": a, "startConnector": ac, "endElement": b,
+                       "endConnector": bc})
     experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
                                {"startTime": "0.0", "stopTime": repr(float(stop_time))})
     notes = ET.SubElement(experiment, _q("ssd", "Annotations"))
@@ -160,7 +161,8 @@ def write_ssp(satellite_fmu, detumbler_fmu, dest, step: float = cosim.STEP,
             for name in sorted(members, key=lambda n: (n != SSD_NAME, n)):
                 info = zipfile.ZipInfo(name, date_time=date)
                 # the FMUs are zips already: stored (method 0), the .ssd deflated (8)
-                info.compress_type = zipfile.ZIP_DEFLATED if name == SSD_NAME else zipfile.ZIP_STORED
+                info.compress_type = (zipfile.ZIP_DEFLATED if name == SSD_NAME
+                                      else zipfile.ZIP_STORED)
                 info.create_system = 3
                 info.external_attr = 0o100644 << 16
                 z.writestr(info, members[name])
@@ -210,7 +212,8 @@ def check_ssp(path) -> list[str]:
             if i.flag_bits & 0x1:
                 problems.append(f"{i.filename}: encrypted")
             if i.extract_version > 20:
-                problems.append(f"{i.filename}: needs zip version {i.extract_version / 10} (<= 2.0)")
+                problems.append(f"{i.filename}: needs zip version {i.extract_version / 10} "
+                                "(<= 2.0)")
             head, sep, _ = i.filename.partition("/")
             if not sep and not i.filename.endswith(".ssd"):
                 problems.append(f"{i.filename}: only .ssd files may sit at the root")
@@ -285,8 +288,8 @@ def _check_component(el, name, fmus, connectors) -> list[str]:
     own = connectors.setdefault(name, {})
     for c in el.iterfind("ssd:Connectors/ssd:Connector", NS):
         cname, kind = c.get("name"), c.get("kind")
-        typ = next((child.tag.split("}")[1] for child in c if child.tag.startswith(f"{{{NS['ssc']}}}")),
-                   None)
+        typ = next((child.tag.split("}")[1] for child in c
+                    if child.tag.startswith(f"{{{NS['ssc']}}}")), None)
         v = variables.get(cname)
         if v is None:
             problems.append(f"{name}.{cname}: no such variable in {source}")
@@ -335,8 +338,8 @@ def fmpy_parameter_set(path):
         for binding in comp.parameterBindings:
             for pset in binding.parameterValues:
                 for p in pset.parameters:
-                    out.parameters.append(Parameter(name=f"{comp.name}.{binding.prefix or ''}{p.name}",
-                                                    type=p.type, value=p.value))
+                    name = f"{comp.name}.{binding.prefix or ''}{p.name}"
+                    out.parameters.append(Parameter(name=name, type=p.type, value=p.value))
     return out
 
 
