@@ -135,11 +135,16 @@ class _Execution:
                 raise LibcosimError(f"{slave}.{name} = {value!r}: libcosim refused the initial "
                                     f"value: {_last_error()}")
 
-    def run(self, outputs: dict, stop_time: float, step: float) -> np.ndarray:
-        """Simulate from 0 to stop_time, recording ``outputs`` {slave: [names]} at every step."""
+    def run(self, outputs: dict, stop_time: float, step: float,
+            prefixed: bool = True) -> np.ndarray:
+        """Simulate from 0 to stop_time, recording ``outputs`` {slave: [names]} at every step
+        as fields ``slave.name`` (``name`` alone with prefixed=False)."""
         from libcosimpy.CosimEnums import CosimVariableType as T
         from libcosimpy.CosimObserver import CosimObserver
         n = round(stop_time / step)
+        if n < 1 or n * _ns(step, "step") != _ns(stop_time, "stop_time"):
+            raise ValueError(f"stop_time = {stop_time} s is not a positive multiple of "
+                             f"step = {step} s")
         observer = CosimObserver.create_time_series(buffer_size=n + 2)
         self.ex.add_observer(observer)
         watched = []
@@ -155,14 +160,13 @@ class _Execution:
             raise LibcosimError(f"simulate_until({stop_time} s) failed at t = "
                                 f"{self.ex.status().current_time / NS_PER_S} s: {_last_error()}")
         columns, times = {}, None
-        single = len(outputs) == 1
         for slave, name, vr in watched:
             t, values = _real_samples(observer, self.index[slave], vr, n + 2)
             if times is None:
                 times = t
             elif not np.array_equal(t, times):
                 raise LibcosimError(f"{slave}.{name}: sampled at other times than the rest")
-            columns[name if single else f"{slave}.{name}"] = values
+            columns[f"{slave}.{name}" if prefixed else name] = values
         out = np.zeros(len(times), dtype=[("time", np.float64)] +
                        [(k, np.float64) for k in columns])
         out["time"] = times
@@ -205,7 +209,7 @@ def simulate_fmu(fmu, stop_time: float, step: float, start: dict | None = None,
     _add(ex, fmu, name)
     run = _Execution(ex)
     run.set_initial(name, start or {})
-    return run.run({name: outputs or _real_outputs(fmu)}, stop_time, step)
+    return run.run({name: outputs or _real_outputs(fmu)}, stop_time, step, prefixed=False)
 
 
 def simulate_detumble(satellite_fmu, detumbler_fmu, stop_time: float, step: float,

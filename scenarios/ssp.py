@@ -18,10 +18,11 @@ that ``scenarios/cosim.py`` drives by hand:
     com.opensimulationplatform) its fixed-step algorithm at cosim.STEP s
 
 Connector names, kinds and types are taken from the FMUs' model descriptions,
-the parameters are component-level inline parameter sets (local names, as
-SSP 1.0 section 5.3.3 prescribes for a binding on a component; the values are
-in the FMUs' own units: no ssc:Unit is referenced, so no tool converts them). Rules of the
-standard the XML schema cannot express are checked by :func:`check_ssp`.
+the parameters are component-level inline parameter sets (local names, as the
+standard's ParameterBindings section prescribes for a binding on a component;
+the values are in the FMUs' own units: no ssc:Unit is referenced, so no tool
+converts them). Rules of the standard the XML schema cannot express are
+checked by :func:`check_ssp`.
 
 fmpy 0.3.32's ``fmpy.ssp.simulation.simulate_ssp`` reads these bindings but
 never applies them (it applies only its ``parameter_set`` argument, with
@@ -65,8 +66,8 @@ EXTRA_OUTPUTS = {"satellite": ["T_rot"], "detumbler": ["saturated"]}
 # the controller's parameters bound explicitly (their values: the FMU's own start values)
 CONTROLLER_PARAMETERS = ["K", "tau_max", "omega_ref[1]", "omega_ref[2]", "omega_ref[3]"]
 
-_SSP_TYPES = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String",
-              "Enumeration": "Enumeration"}
+# FMI 2.0 types that are SSP 1.0 connector / parameter types of the same name (ssc:Real ...)
+SSP_TYPES = ("Real", "Integer", "Boolean", "String")
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
 
@@ -75,7 +76,7 @@ def _q(prefix: str, tag: str) -> str:
     return f"{{{NS[prefix]}}}{tag}"
 
 
-def parameters(satellite_md, detumbler_md) -> dict[str, dict[str, float]]:
+def parameters(satellite_md, detumbler_md) -> dict[str, dict]:
     """The values bound per component: the scenario's satellite start values, the
     controller's gains as its model description states them."""
     ctl = {v.name: v for v in detumbler_md.modelVariables}
@@ -83,8 +84,21 @@ def parameters(satellite_md, detumbler_md) -> dict[str, dict[str, float]]:
     for name in cosim.SATELLITE_START:
         if name not in sat:
             raise KeyError(f"cosim.SATELLITE_START names {name!r}, which Satellite.fmu lacks")
-    return {"satellite": {k: float(v) for k, v in cosim.SATELLITE_START.items()},
-            "detumbler": {n: float(ctl[n].start) for n in CONTROLLER_PARAMETERS}}
+    return {"satellite": dict(cosim.SATELLITE_START),
+            "detumbler": {n: ctl[n].start for n in CONTROLLER_PARAMETERS}}
+
+
+def _literal(value, typ: str) -> str:
+    """A value as an SSP (XML Schema) literal of the variable's type."""
+    if typ == "Real":
+        return repr(float(value))
+    if typ == "Integer":
+        return str(int(value))
+    if typ == "Boolean":
+        if isinstance(value, str):
+            value = value.strip().lower() in ("true", "1")
+        return "true" if value else "false"
+    return str(value)
 
 
 def _connectors(md, component: str) -> list[tuple[str, str, str]]:
@@ -96,7 +110,9 @@ def _connectors(md, component: str) -> list[tuple[str, str, str]]:
     out = []
     for name in dict.fromkeys(names):
         v = variables[name]
-        out.append((name, v.causality, _SSP_TYPES[v.type]))
+        if v.type not in SSP_TYPES:
+            raise TypeError(f"{component}.{name}: type {v.type} has no SSP connector here")
+        out.append((name, v.causality, v.type))
     return out
 
 
@@ -124,9 +140,11 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
         pset = ET.SubElement(pvalues, _q("ssv", "ParameterSet"),
                              {"version": "1.0", "name": f"{comp}_parameters"})
         params = ET.SubElement(pset, _q("ssv", "Parameters"))
+        variables = {v.name: v for v in mds[comp].modelVariables}
         for name, value in values[comp].items():
+            typ = variables[name].type
             p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": name})
-            ET.SubElement(p, _q("ssv", "Real"), {"value": repr(float(value))})
+            ET.SubElement(p, _q("ssv", typ), {"value": _literal(value, typ)})
     connections = ET.SubElement(system, _q("ssd", "Connections"))
     for a, ac, b, bc in CONNECTIONS:
         ET.SubElement(connections, _q("ssd", "Connection"),
@@ -185,8 +203,9 @@ def _schema_problems(root, schema: str, what: str) -> list[str]:
 
 
 def _settable(v) -> bool:
-    """SSP 1.0 section 5.3.3: a binding may set FMI 2.0 variables with variability != constant
-    and initial = exact or approx (parameters default to exact; inputs carry a start value)."""
+    """SSP 1.0, ParameterBindings: a binding may set FMI 2.0 variables with variability !=
+    constant and initial = exact or approx (parameters default to exact; inputs carry a
+    start value)."""
     if v.variability == "constant":
         return False
     if v.initial is None:
@@ -195,12 +214,13 @@ def _settable(v) -> bool:
 
 
 def check_ssp(path) -> list[str]:
-    """Problems of an SSP 1.0 package (empty: none): packaging (section 3), the SSD and its
-    inline parameter sets against the standard's XML schemas (fmpy ships them), and what the
-    schemas cannot say: components are FMI 2.0 co-simulation FMUs inside the package,
-    connector names, kinds and types match the FMUs' variables, connections go from an output
-    to an input of the same type, each input is fed once, bound parameters exist, may be set
-    and have values of their type, names are unique, start time < stop time."""
+    """Problems of an SSP 1.0 package (empty: none): packaging (the standard's chapter on
+    .ssp files), the SSD and its inline parameter sets against the standard's XML schemas
+    (fmpy ships them), and what the schemas cannot say: components are FMI 2.0 co-simulation
+    FMUs inside the package, connector names, kinds and types match the FMUs' variables,
+    connections go from an output to an input of the same type, each input is fed once,
+    bound parameters exist, may be set and have values of their type, names are unique,
+    start time < stop time."""
     from lxml import etree
 
     problems: list[str] = []
@@ -223,7 +243,7 @@ def check_ssp(path) -> list[str]:
         if SSD_NAME not in names:
             return problems + [f"no {SSD_NAME} at the root of the archive"]
         raw = z.read(SSD_NAME)
-        fmus = {n: z.read(n) for n in names if n.endswith(".fmu")}
+        files = {n: z.read(n) for n in names if n.endswith((".fmu", ".ssv"))}
     first = raw.split(b"\n", 1)[0]
     if first.startswith(b"<?xml") and b'encoding="UTF-8"' not in first.replace(b"'", b'"'):
         problems.append(f"{SSD_NAME}: not declared UTF-8 ({first.decode(errors='replace')})")
@@ -249,7 +269,7 @@ def check_ssp(path) -> list[str]:
         if el.tag != _q("ssd", "Component"):
             problems.append(f"{name}: only components are expected here, found {el.tag}")
             continue
-        problems += _check_component(el, name, fmus, connectors)
+        problems += _check_component(el, name, files, connectors)
     fed = set()
     for c in system.iterfind("ssd:Connections/ssd:Connection", NS):
         a, ac, b, bc = (c.get(k) for k in ("startElement", "startConnector", "endElement",
@@ -274,14 +294,16 @@ def check_ssp(path) -> list[str]:
     return problems
 
 
-def _check_component(el, name, fmus, connectors) -> list[str]:
+def _check_component(el, name, files, connectors) -> list[str]:
+    from lxml import etree
+
     problems = []
     if el.get("type", FMU_TYPE) != FMU_TYPE:
         return [f"{name}: type {el.get('type')!r} is not an FMU"]
     source = el.get("source", "")
-    if source not in fmus:
+    if not source.endswith(".fmu") or source not in files:
         return [f"{name}: source {source!r} is not an FMU inside the package"]
-    md = read_model_description(io.BytesIO(fmus[source]))
+    md = read_model_description(io.BytesIO(files[source]))
     if md.fmiVersion != "2.0" or md.coSimulation is None:
         problems.append(f"{name}: {source} is not an FMI 2.0 co-simulation FMU")
     variables = {v.name: v for v in md.modelVariables}
@@ -298,30 +320,48 @@ def _check_component(el, name, fmus, connectors) -> list[str]:
             problems.append(f"{name}.{cname}: connector declared twice")
         if kind != v.causality:
             problems.append(f"{name}.{cname}: kind {kind!r} but causality {v.causality!r}")
-        if typ != _SSP_TYPES.get(v.type):
+        if typ != v.type:
             problems.append(f"{name}.{cname}: type {typ!r} but the variable is {v.type}")
         own[cname] = (kind, typ)
-    for pset in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
-                            "ssv:ParameterSet", NS):
-        bound = set()
-        for p in pset.iterfind("ssv:Parameters/ssv:Parameter", NS):
-            pname = p.get("name")
-            v = variables.get(pname)
-            value = next(iter(p), None)
-            if v is None:
-                problems.append(f"{name}: parameter {pname!r}: no such variable in {source}")
+    for binding in el.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        inline = binding.find("ssd:ParameterValues/ssv:ParameterSet", NS)
+        ssv = binding.get("source")
+        if ssv is None and inline is None:
+            problems.append(f"{name}: a parameter binding with neither a source nor values")
+            continue
+        if ssv is not None:
+            if inline is not None:
+                problems.append(f"{name}: a parameter binding with a source and inline values")
+            if binding.get("sourceBase", "SSD") != "SSD" or ssv not in files:
+                problems.append(f"{name}: parameter source {ssv!r} is not a file of the package")
                 continue
-            if pname in bound:
-                problems.append(f"{name}.{pname}: bound twice in one set")
-            bound.add(pname)
-            if not _settable(v):
-                problems.append(f"{name}.{pname}: {v.causality} with variability {v.variability} "
-                                f"and initial {v.initial} cannot be set by a binding")
-            vtype = value.tag.split("}")[1] if value is not None else None
-            if vtype != _SSP_TYPES.get(v.type):
-                problems.append(f"{name}.{pname}: value of type {vtype} for a {v.type} variable")
-            elif vtype == "Real" and not math.isfinite(float(value.get("value"))):
-                problems.append(f"{name}.{pname}: value {value.get('value')} is not finite")
+            inline = etree.fromstring(files[ssv])
+            problems += _schema_problems(inline, "SystemStructureParameterValues.xsd", ssv)
+        problems += _check_parameters(inline, name, binding.get("prefix") or "", variables,
+                                      source)
+    return problems
+
+
+def _check_parameters(pset, name, prefix, variables, source) -> list[str]:
+    problems, bound = [], set()
+    for p in pset.iterfind("ssv:Parameters/ssv:Parameter", NS):
+        pname = prefix + (p.get("name") or "")
+        v = variables.get(pname)
+        value = next(iter(p), None)
+        if v is None:
+            problems.append(f"{name}: parameter {pname!r}: no such variable in {source}")
+            continue
+        if pname in bound:
+            problems.append(f"{name}.{pname}: bound twice in one set")
+        bound.add(pname)
+        if not _settable(v):
+            problems.append(f"{name}.{pname}: {v.causality} with variability {v.variability} "
+                            f"and initial {v.initial} cannot be set by a binding")
+        vtype = value.tag.split("}")[1] if value is not None else None
+        if vtype != v.type:
+            problems.append(f"{name}.{pname}: value of type {vtype} for a {v.type} variable")
+        elif vtype == "Real" and not math.isfinite(float(value.get("value"))):
+            problems.append(f"{name}.{pname}: value {value.get('value')} is not finite")
     return problems
 
 

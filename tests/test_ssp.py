@@ -165,6 +165,36 @@ def test_check_ssp_catches_packaging_faults(package, tmp_path):
     assert any("compression method 12 (0 or 8 only)" in p for p in ssp.check_ssp(bz))
 
 
+def with_parameter_file(package, dest, edit=lambda t: t, ssv_name="resources/detumbler.ssv"):
+    """The package with the detumbler's parameters in a file resources/detumbler.ssv that its
+    binding references (``edit`` applies to that file's text)."""
+    text = ssd_text(package)
+    binding = re.search(r"<ssd:ParameterBinding>\s*<ssd:ParameterValues>\s*"
+                        r'(<ssv:ParameterSet version="1.0" name="detumbler_parameters">.*?'
+                        r"</ssv:ParameterSet>)\s*</ssd:ParameterValues>\s*</ssd:ParameterBinding>",
+                        text, re.S)
+    pset = binding.group(1).replace("<ssv:ParameterSet ",
+                                    f'<ssv:ParameterSet xmlns:ssv="{ssp.NS["ssv"]}" ', 1)
+    ssd = text.replace(binding.group(0),
+                       '<ssd:ParameterBinding source="resources/detumbler.ssv" />')
+    ssv = '<?xml version="1.0" encoding="UTF-8"?>\n' + edit(pset) + "\n"
+    return rewritten(package, dest, ssd=ssd, extra={ssv_name: ssv})
+
+
+def test_check_ssp_reads_parameter_files(package, tmp_path):
+    good = with_parameter_file(package, tmp_path / "file.ssp")
+    assert ssp.check_ssp(good) == []
+    assert [(p.name, p.value) for p in ssp.fmpy_parameter_set(good).parameters] == \
+        [(p.name, p.value) for p in ssp.fmpy_parameter_set(package).parameters]
+    bad = with_parameter_file(package, tmp_path / "bad.ssp",
+                              lambda t: t.replace('name="tau_max"', 'name="tau[1]"'))
+    assert any("detumbler.tau[1]: output with variability continuous" in p
+               for p in ssp.check_ssp(bad))
+    missing = with_parameter_file(package, tmp_path / "missing.ssp", ssv_name="resources/x.ssv")
+    assert any("parameter source 'resources/detumbler.ssv' is not a file of the package" in p
+               for p in ssp.check_ssp(missing))
+
+
 def test_check_ssp_command_line(package, tmp_path, capsys):
     assert ssp.main(["--check", str(package)]) == 0
     assert capsys.readouterr().out.strip().endswith(": OK")
