@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from scenarios import cosim, harness, libcosim_run, ssp
-from test_libcosim import CASES, LOOP_STOP, STEP, columns  # tests/, the script's own folder
+from libcosim_cases import CASES, LOOP_STOP, STEP, columns  # tests/, the script's own folder
 
 
 def fmu_figures(build: Path) -> None:

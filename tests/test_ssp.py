@@ -21,7 +21,7 @@ from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd
 
 from scenarios import cosim, libcosim_run, ssp
-from test_libcosim import assert_matches_jacobi, columns
+from libcosim_cases import assert_matches_jacobi, columns
 
 STEP = 0.1
 LOOP_STOP = 30.0        # s: past both detumble times (28.8 s Jacobi, 29.0 s fmpy's ordering)
