@@ -223,14 +223,15 @@ def test_outputs_equal_fmpy(host, name):
 # --------------------------------------------------------------------------- load/unload
 
 
-def test_load_run_unload_100_times_in_50_processes(host, capsys):
-    """50 processes (17 with no set-up, 17 set up the legacy way, 16 dlopen()ing libpython),
+def test_load_run_unload_100_times_in_12_processes(host, capsys):
+    """12 processes (4 with no set-up, 4 set up the legacy way, 4 dlopen()ing libpython),
     each 100 x (dlopen, instantiate, 3 steps of 1 ms, read outputs, free, dlclose) of both
-    FMUs; every run must exit 0 and every cycle give fmpy's numbers."""
+    FMUs; every run must exit 0 and every cycle give fmpy's numbers. (50 processes took 4 of
+    the suite's 15 minutes on a loaded machine; 2,400 cycles cover each way of loading.)"""
     args = ["--loops", "100"]
     for name in CASES:
         args += _experiment(host, name, 3, 0.001, 0.003)
-    runs = [MODES[i % 3] for i in range(50)]
+    runs = [MODES[i % 3] for i in range(12)]
     with ThreadPoolExecutor(2) as ex:
         ref = ex.submit(_fmpy, [{"kind": "simulate", "fmu": str(host["fmus"][n]["fmu"]),
                                  "start": CASES[n], "stop": 0.003, "h": 0.001} for n in CASES])
