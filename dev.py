@@ -7,6 +7,8 @@
     python3 dev.py test --quick   the linter, the type check and the tests that need no FMU
     python3 dev.py build          only build the FMUs into build/
     python3 dev.py bench          the speed and accuracy benchmark (results/benchmark.json)
+    python3 dev.py fuzz           the campaign over random valid inputs, each run in its own
+                                  process under time and memory limits (results/fuzz.json)
     python3 dev.py crosscheck     the FMI Cross-Check tree with closed-form references
                                   (build/cross-check/; --help for its options)
 
@@ -48,6 +50,7 @@ def main(argv: list[str]) -> int:
         "test": ["-m", "pytest", str(ROOT / "tests")],
         "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
         "bench": ["-m", "scenarios.benchmark"],
+        "fuzz": ["-m", "scenarios.fuzz"],
         "crosscheck": ["-m", "rigidfmu_crosscheck.tree"],
     }
     if not argv or argv[0] not in commands:

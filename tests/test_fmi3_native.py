@@ -310,3 +310,53 @@ def test_host_env_check_runs_an_fmi3_fmu(fmi3_dir):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "OK: Spinner.fmu ran in a C host (no set-up) and it exited 0" in proc.stdout
     assert re.search(r"^  R\[2,3\] +\S+$", proc.stdout, re.M)
+
+
+UNFORESEEN = r'''
+import inspect, json, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+fmu = sys.argv[1]
+md = read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+s = FMU3Slave(guid=md.guid, unzipDirectory=extract(fmu), modelIdentifier="Spinner", instanceName="x")
+log = []
+s.instantiate(logMessage=lambda env, status, category, message: log.append([status, message.decode()]))
+def start():
+    s.enterInitializationMode()
+    s.setInt32([vr["integrator"]], [1])
+    s.exitInitializationMode()
+    s.doStep(0.0, 0.01)
+start()
+old = sys.getrecursionlimit()
+sys.setrecursionlimit(len(inspect.stack()) + 12)     # the FMU's Python is this process's
+try:
+    s.doStep(0.01, 0.01)
+    status = 0
+except FMICallException as exc:
+    status = exc.status
+sys.setrecursionlimit(old)
+message = log[-1]
+s.reset()
+start()
+print(json.dumps({"status": status, "message": message,
+                  "after reset": s.getFloat64([vr["E"]])[0]}))
+'''
+
+
+def test_an_exception_the_model_did_not_foresee_is_an_error_naming_it(fmi3_dir):
+    """A RecursionError in fmi3DoStep (the host's lowered recursion limit, which the FMU's
+    Python shares) is fmi3Error with the exception, the call, the place and what to do (as in
+    FMI 2.0: rigidfmu.fmi.unforeseen); fmi3Reset makes the instance run again."""
+    proc = run_process([sys.executable, "-c", UNFORESEEN, fmi3_dir / "Spinner.fmu"],
+                       env=host_env.host_process_env({}))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["status"] == 3
+    status, message = out["message"]
+    assert status == 3 and message.startswith("fmi3DoStep: RecursionError: ")
+    assert re.search(r"\(\w+\.py:\d+ in \w+\); an exception the model did not foresee; the "
+                     r"instance is in the error state: reset it \(fmi3Reset\) or restore an FMU "
+                     r"state saved before \(fmi3SetFMUState\)", message), message
+    assert np.isfinite(out["after reset"])

@@ -57,9 +57,14 @@ class TableLifecycle:
     DEFAULT_TOLERANCE = DEFAULT_TOLERANCE
     MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
     FMI = "fmi2"
-    # Internal steps one doStep may take (~0.3-0.9 ms each): bounds the time of a call. A
-    # longer step is discarded (Discard) with the step length that would be accepted.
-    MAX_INTERNAL_STEPS = 100_000
+    # Internal steps one doStep may take (step attempts of the Lie-group RK, steps of the
+    # gravity-gradient scheme): the bound on the work of one call. A count, not a clock, so
+    # results never depend on the machine. At 0.3-0.9 ms per step, 1,000 keep a call below
+    # ~1 s (scenarios/fuzz.py measures the slowest doStep); with 100,000 it measured 30 s.
+    # 1,000 steps are ~11 s of a satellite tumbling at 2.4 rad/s or ~1 s of a top spinning at
+    # 25 rad/s under the RK scheme (exact flows take no internal steps). A longer step is
+    # discarded (Discard) before any work, with the step length that would be accepted.
+    MAX_INTERNAL_STEPS = 1_000
     DYNAMICS = None              # the core class of ``self.dyn`` (get_state / from_state)
     # what a master does after a discarded step, in its FMI version's terms ({fmi}: FMI)
     RETRY_UNCHANGED = "restore an FMU state ({fmi}SetFMUstate) and use"
@@ -318,11 +323,17 @@ class TableLifecycle:
         except StepBudgetExceeded as exc:
             raise self._too_long(step_size, exc) from None
 
+    # The advised step is this fraction of what the budget covers at the current internal step
+    # size: the error control may shrink the steps during the step (a top falling through its
+    # lowest point speeds up), and advice that is refused again is no advice (seen: 2.08 s
+    # advised for a budget-exact 2.08 s, then refused half-way).
+    ADVICE_MARGIN = 0.5
+
     def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
         n, fmi = self.MAX_INTERNAL_STEPS, self.FMI
         advice = "(the results do not depend on the communication step)"
         if exc.estimate is not None:
-            ok = step_size * n / exc.estimate
+            ok = self.ADVICE_MARGIN * step_size * n / exc.estimate
             return FmuDiscard(
                 f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
                 f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
@@ -330,7 +341,7 @@ class TableLifecycle:
                 f"{self.RETRY_UNCHANGED.format(fmi=fmi)} communication steps of at most {ok:.3g} s "
                 f"{advice}{self.extreme_values_hint()}")
         self.discarded = True
-        done = exc.t_reached - self.time
+        done = self.ADVICE_MARGIN * (exc.t_reached - self.time)
         limit = f"of at most {done:.3g} s" if done > 0.0 else "much shorter than that"
         return FmuDiscard(
             f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s took "

@@ -28,6 +28,7 @@ from .. import __version__
 from ..fmi.errors import FmuError
 from ..fmi.lifecycle import BUILD, TableLifecycle
 from ..fmi.table import UNITS, Var, expand
+from ..fmi.unforeseen import guard_class
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 
@@ -50,6 +51,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         experiment = getattr(cls, "EXPERIMENT", None)
         if experiment is not None:
             cls.default_experiment = DefaultExperiment(**experiment)
+        guard_class(cls)         # a model's own FMI methods report unforeseen exceptions too
 
     FEEDTHROUGH: dict = {}       # output row -> input rows it depends on within a step
 
@@ -288,3 +290,8 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             attrib = ordered
         root.attrib.clear()
         root.attrib.update(attrib)
+
+
+# every method the native layer calls reports an exception the model did not foresee as
+# fmi2Error naming it and the call (rigidfmu.fmi.unforeseen)
+guard_class(TableSlave, inherited=True)

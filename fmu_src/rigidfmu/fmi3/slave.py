@@ -35,6 +35,7 @@ from .. import __version__
 from ..fmi.errors import FmuError
 from ..fmi.lifecycle import TableLifecycle
 from ..fmi.table import DIMS, UNITS, Var, scalar_name
+from ..fmi.unforeseen import FMI3_CALLS, guard_class
 
 _TYPES = {"Real": Float64, "Integer": Int32, "Boolean": Boolean}
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
@@ -57,6 +58,11 @@ def _symmetrized(a: np.ndarray) -> np.ndarray:
 
 class TableSlave3(TableLifecycle, Fmi3Slave):
     """FMI 3.0 co-simulation adapter of a model mixin's ``VARIABLES`` and hooks."""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        guard_class(cls, FMI3_CALLS)   # a model's own FMI methods report unforeseen exceptions too
+
     VARIABLES: tuple[Var, ...] = ()
     FMI = "fmi3"
     # the lifecycle's advice and messages, with FMI 3.0's spelling of the FMU-state calls
@@ -260,3 +266,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                     element.set(bound, repr(float(value)) if var.type == "Real" else str(int(value)))
         return root
 
+
+# every method the native layer calls reports an exception the model did not foresee as
+# fmi3Error naming it and the call (rigidfmu.fmi.unforeseen)
+guard_class(TableSlave3, FMI3_CALLS, inherited=True)
