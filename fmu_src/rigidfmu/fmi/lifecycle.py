@@ -248,8 +248,9 @@ class TableLifecycle:
 
     # --- FMI calls ------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        """The experiment of {FMI}SetupExperiment (FMI 2.0) or {FMI}EnterInitializationMode
-        (FMI 3.0): the start time and, if defined, the tolerance."""
+        """The experiment of fmi2SetupExperiment or fmi3EnterInitializationMode (both native
+        layers call it with None for what the host leaves undefined): the start time and, if
+        defined, the tolerance; the stop time is not needed."""
         self.time = float(start_time)
         if tolerance is not None:
             if not (math.isfinite(tolerance) and 0.0 < tolerance <= self.MAX_TOLERANCE):

@@ -58,11 +58,6 @@ def _symmetrized(a: np.ndarray) -> np.ndarray:
 
 class TableSlave3(TableLifecycle, Fmi3Slave):
     """FMI 3.0 co-simulation adapter of a model mixin's ``VARIABLES`` and hooks."""
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        guard_class(cls, FMI3_CALLS)   # a model's own FMI methods report unforeseen exceptions too
-
     VARIABLES: tuple[Var, ...] = ()
     FMI = "fmi3"
     # the lifecycle's advice and messages, with FMI 3.0's spelling of the FMU-state calls
@@ -74,6 +69,10 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     AUTHOR = "rigid-body FMU team"
     LICENSE = "MIT"
     VERSION = __version__
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        guard_class(cls, FMI3_CALLS)   # a model's own FMI methods report unforeseen exceptions too
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -103,7 +102,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
     def _refuse_setting(self, name, causality):
         def setter(_value):
             raise FmuError(f"{name} is {'an' if causality[0] in 'aeiou' else 'a'} {causality}: "
-                             f"only parameters and inputs can be set")
+                           f"only parameters and inputs can be set")
         return setter
 
     def _variable(self, var: Var):
@@ -133,7 +132,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
             def setter(value):
                 if var.causality == "parameter" and self.initialized:
                     raise FmuError(f"{name} is a fixed parameter: it can only be set before "
-                                     f"fmi3ExitInitializationMode")
+                                   f"fmi3ExitInitializationMode")
                 self._inputs_dirty = True
                 if not dims:
                     setattr(self, name, py_type(value))
