@@ -63,6 +63,12 @@ def main(argv: list[str]) -> int:
     return subprocess.run([str(PYTHON), *commands[command], *rest], cwd=ROOT).returncode
 
 
+# Test files on two worker processes (this machine has 2 cores; the FMUs' Python runs in the
+# process that loads them, so the files' runs are CPU-bound and independent); a file's tests stay
+# on one worker, with its module fixtures. ``-n 0`` runs everything in one process.
+XDIST = ["-n", "2", "--dist", "loadfile"]
+
+
 def test(args: list[str]) -> int:
     """ruff and mypy (configured in pyproject.toml), then pytest; every step runs, and the
     result fails if any of them does."""
@@ -70,7 +76,9 @@ def test(args: list[str]) -> int:
     args = [a for a in args if a != "--quick"]
     steps = [["-m", "ruff", "check", str(ROOT)],
              ["-m", "mypy", "--config-file", str(ROOT / "pyproject.toml")],
-             ["-m", "pytest", str(ROOT / "tests"), *(["-m", "not fmu and not slow"] if quick else []), *args]]
+             ["-m", "pytest", str(ROOT / "tests"), *(["-m", "not fmu and not slow"] if quick else []),
+              *([] if quick or any(a.startswith(("-n", "--numprocesses")) for a in args) else XDIST),
+              *args]]
     codes = []
     for step in steps:
         print(f"$ python {' '.join(step[1:])}", flush=True)

@@ -2,7 +2,8 @@
 
 Every test that needs built FMUs gets the marker ``fmu`` (from its fixtures, here, or by hand
 where a test builds its own): ``python3 dev.py test --quick`` runs the others (``-m "not fmu"``),
-the physics core and the tables in seconds; CI runs everything.
+the physics core and the tables in seconds; CI runs everything. ``python3 dev.py test`` runs the
+files on two pytest-xdist workers (``--dist loadfile``), which share one build of the FMUs.
 """
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from fmu_run import built_once
 from scenarios import harness
 
 # fixtures that build FMUs: a test that uses one, directly or through another fixture, needs them
@@ -24,9 +26,7 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def build_dir(tmp_path_factory) -> Path:
-    # a private folder, so the suite always tests the current sources and never races another
-    # build (harness.build runs the builder in a separate process)
-    return harness.build(tmp_path_factory.mktemp("build"))
+    return built_once(tmp_path_factory, "build")
 
 
 @pytest.fixture(scope="session")

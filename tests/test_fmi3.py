@@ -22,7 +22,7 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from fmu_build import model_class
-from fmu_run import Log, recorded, refused, simulate
+from fmu_run import Log, built_once, recorded, refused, simulate
 from scenarios import harness
 from scenarios.harness import instantiate
 
@@ -37,8 +37,7 @@ RUNS = {
 
 @pytest.fixture(scope="module")
 def fmi3_dir(tmp_path_factory) -> Path:
-    # a separate process, as for the FMI 2.0 FMUs (conftest.build_dir)
-    return harness.build(tmp_path_factory.mktemp("build_fmi3"), fmi3=True)
+    return built_once(tmp_path_factory, "build_fmi3", fmi3=True)
 
 
 @pytest.fixture
