@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from fmi3_host import FMI3_RUN, ISOLATED, Fmu3, fmpy_jobs, host_env, host_rows, run_process
-from scenarios import harness
+from fmu_run import built_once
 
 FMI3_HEADERS = Path(host_env.fmi_headers())
 CASES = {"Satellite": {"m0": 0.1}, "Spinner": {"omega0": 12.566}}
@@ -33,7 +33,7 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not ava
 
 @pytest.fixture(scope="module")
 def fmi3_dir(tmp_path_factory) -> Path:
-    return harness.build(tmp_path_factory.mktemp("build_fmi3"), fmi3=True)
+    return built_once(tmp_path_factory, "build_fmi3", fmi3=True)     # test_fmi3.py's build
 
 
 @pytest.fixture(scope="module")

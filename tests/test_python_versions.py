@@ -446,9 +446,9 @@ def test_python_39_in_a_c_host_is_refused(python39, c_host):
 @pytest.fixture(scope="module")
 def fmi3_host(tmp_path_factory):
     from fmi3_host import Fmu3
-    from scenarios import harness
+    from fmu_run import built_once
 
-    build = harness.build(tmp_path_factory.mktemp("versions fmi3"), fmi3=True, quiet=True)
+    build = built_once(tmp_path_factory, "build_fmi3", fmi3=True)     # test_fmi3.py's build
     tmp = tmp_path_factory.mktemp("versions c host3")
     exe = host_env.compile_c_host(tmp, fmi=3)
     return exe, {name: Fmu3(build / f"{name}.fmu", tmp / name) for name in CASES}
