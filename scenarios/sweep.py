@@ -199,7 +199,8 @@ def local_cluster(n_workers: int = 2, **kw):
 
 
 # what a worker imports to run the task (scenarios.sweep_worker.run_batch)
-WORKER_MODULES = ("__init__", "harness", "analysis", "sweep_spec", "sweep_reduce", "sweep_worker")
+WORKER_MODULES = ("__init__", "harness", "analysis", "sweep_spec", "sweep_reduce", "sweep_instance",
+                  "sweep_worker")
 
 
 def _upload_modules(client) -> None:
