@@ -46,6 +46,7 @@ import contextlib
 import hashlib
 import logging
 import math
+import re
 import sys
 import time
 import uuid
@@ -54,12 +55,13 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from scenarios.sweep_reduce import (NUTATION_COLUMNS, oscillation_period, parse_reduction,  # noqa: F401
-                                    recorded_variables, reduce_run, reduction_columns)
+from scenarios.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
+                                    parse_reduction, recorded_variables, reduce_run, reduction_columns)
 from scenarios.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
 from scenarios.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
                                      measure_speedup, satellite_sample, spinner_grid)
-from scenarios.sweep_worker import _instance, run_batch, worker_stats  # noqa: F401
+from scenarios.sweep_worker import (Limits, Payload, deliver, make_payload, run_batch,  # noqa: F401
+                                    size_text, sources_zip, worker_stats)
 
 HERE = Path(__file__).resolve().parent
 
@@ -117,36 +119,40 @@ def _assemble(sweep: Sweep, rows: Iterable[dict]):
 
 def _failed_batch_rows(sweep: Sweep, batch, exc) -> list[dict]:
     msg = f"task failed: {type(exc).__name__}: {exc}"
-    return [{"run": i, **p, **dict.fromkeys(reduction_columns(sweep.spec.reductions), math.nan),
-             "status": "error", "error": msg, "warnings": ""} for i, p in batch]
+    return [failed_row(sweep.spec.reductions, i, p, msg) for i, p in batch]
 
 
 def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None, client=None,
               serial: bool = False, batch_size: int = 1, retries: int = 2, progress: bool = True,
-              ship_fmu: bool | None = None, task: Callable = run_batch):
+              run_timeout: float | None = Limits.run_timeout, run_memory: int | None = Limits.run_memory,
+              task: Callable = run_batch):
     """Run every point of the sweep; returns the table (pandas DataFrame), one row per run,
     sorted by run index.
 
     Where: ``serial=True`` in this process without Dask; ``client=`` an existing
-    ``distributed.Client``; ``scheduler="tcp://host:8786"`` connects to a running cluster (this
-    module and analysis.py are uploaded to its workers, and the FMU's bytes are broadcast unless
-    ``ship_fmu=False`` says the workers see the same path); otherwise a ``LocalCluster`` of
-    ``n_workers`` processes with one thread each, closed afterwards.
+    ``distributed.Client``; ``scheduler="tcp://host:8786"`` connects to a running cluster (the
+    worker side of this package is uploaded to its workers where they lack it); otherwise a
+    ``LocalCluster`` of ``n_workers`` processes with one thread each, closed afterwards. In every
+    case the runs execute in runner processes (sweep_worker, sweep_runner) that run the sources
+    and the FMU shipped with the tasks, so the table is the same bit for bit.
 
+    Limits per run (None: none): ``run_timeout`` wall-clock seconds, ``run_memory`` bytes of
+    address space; a run that exceeds one is an error row naming the limit and is not retried.
     ``batch_size`` points per task (1: finest retry granularity; larger for very short runs);
     ``retries`` reruns of a task that raised (worker deaths are rescheduled by the scheduler,
     up to its ``distributed.scheduler.allowed-failures``; a task that still fails becomes error
     rows).  ``task`` is the function run on the workers (tests wrap it to inject faults).
     """
     check_sweep(sweep)
-    data = Path(sweep.fmu).read_bytes()
-    digest = hashlib.sha256(data).hexdigest()
+    payload = make_payload(sweep.fmu)
+    limits = Limits(None if run_timeout is None else float(run_timeout),
+                    None if run_memory is None else int(run_memory))
     batches = _batches(sweep, max(1, int(batch_size)))
     prog = _Progress(len(sweep), progress, f"sweep {Path(sweep.fmu).name}")
     rows: list[dict] = []
     if serial:
         for b in batches:
-            r = task(digest, sweep.fmu, None, sweep.spec, b)
+            r = task(payload, sweep.spec, b, limits)
             prog.add(r)
             rows.extend(r)
         return _assemble(sweep, rows)
@@ -157,17 +163,16 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
             if scheduler is not None:
                 client = stack.enter_context(Client(scheduler))
                 _upload_modules(client)
-                if ship_fmu is None:
-                    ship_fmu = True
             else:
                 cluster = stack.enter_context(local_cluster(n_workers))
                 client = stack.enter_context(Client(cluster))
-        fmu_data = client.scatter(data, broadcast=True) if ship_fmu else None
         nonce = uuid.uuid4().hex[:12]  # fresh keys per call: never reuse another call's results
+        # the payload as a task's result, not scattered data: the scheduler keeps its definition
+        # and computes it again if every worker holding it died (sweep_worker's docstring)
+        shipped = client.submit(deliver, payload, key=f"sweep-payload-{nonce}", pure=False)
         n = len(batches)
-        futs = client.map(task, [digest] * n, [sweep.fmu] * n, [fmu_data] * n, [sweep.spec] * n,
-                          batches, key=[f"sweep-{nonce}-{k}" for k in range(n)],
-                          retries=retries, pure=True)
+        futs = client.map(task, [shipped] * n, [sweep.spec] * n, batches, [limits] * n,
+                          key=[f"sweep-{nonce}-{k}" for k in range(n)], retries=retries, pure=True)
         batch_of = {f.key: b for f, b in zip(futs, batches)}
         for f in as_completed(futs):
             b = batch_of[f.key]
@@ -198,18 +203,17 @@ def local_cluster(n_workers: int = 2, **kw):
         log.setLevel(level)
 
 
-# what a worker imports to run the task (scenarios.sweep_worker.run_batch)
-WORKER_MODULES = ("__init__", "harness", "analysis", "sweep_spec", "sweep_reduce", "sweep_instance",
-                  "sweep_worker")
+# what a Dask worker imports to run the task (scenarios.sweep_worker.run_batch; the runner
+# process it starts gets its own sources with the task)
+WORKER_MODULES = ("__init__", "analysis", "sweep_spec", "sweep_reduce", "sweep_runner", "sweep_worker")
 
 
 def _upload_modules(client) -> None:
     """Make the worker side of the sweep importable on an existing cluster's workers: upload
     the scenarios package (the modules the task needs, as a zip) where a worker lacks them or
     has other contents (an upload re-imports the package there, which drops that worker's
-    cached FMU instances, so it is skipped when not needed)."""
+    runner processes and their loaded FMUs, so it is skipped when not needed)."""
     import tempfile
-    import zipfile
 
     def probe(names):  # pickled by value: runs on workers that may not have the package yet
         import hashlib as h
@@ -229,10 +233,8 @@ def _upload_modules(client) -> None:
         return
     with tempfile.TemporaryDirectory(prefix="sweep-upload-") as tmp:
         archive = Path(tmp) / "scenarios.zip"
-        with zipfile.ZipFile(archive, "w") as z:
-            for n in WORKER_MODULES:
-                z.write(HERE / f"{n}.py", f"scenarios/{n}.py")
-        client.upload_file(str(archive))
+        archive.write_bytes(sources_zip(WORKER_MODULES))
+        client.upload_file(str(archive))  # a worker plugin: workers that join later get it too
 
 
 def write_table(df, stem) -> tuple[Path, Path]:
@@ -286,7 +288,33 @@ def _assignments(items: list[str] | None, parse) -> dict:
 
 def _where(args) -> dict:
     return dict(n_workers=args.workers, scheduler=args.scheduler, serial=args.serial,
-                batch_size=args.batch_size, progress=not args.quiet)
+                batch_size=args.batch_size, progress=not args.quiet, retries=args.retries,
+                run_timeout=args.run_timeout, run_memory=args.run_memory)
+
+
+def _seconds(text: str) -> float | None:
+    """'60' -> 60.0; '0' or 'none' -> None (no limit)."""
+    if text.strip().lower() in ("0", "none"):
+        return None
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected seconds > 0 (or 0/none: no limit), got {text!r}")
+    return value
+
+
+_UNITS = {"k": 10, "m": 20, "g": 30, "t": 40}
+
+
+def _size(text: str) -> int | None:
+    """'4GiB', '512MiB', '2G', '1.5 GiB' -> bytes; '0' or 'none' -> None (no limit)."""
+    t = text.strip().lower().replace(" ", "")
+    if t in ("0", "none"):
+        return None
+    m = re.fullmatch(r"([0-9]*\.?[0-9]+)([kmgt])(ib|b)?", t)
+    if not m or float(m.group(1)) <= 0:
+        raise argparse.ArgumentTypeError(f"expected a size such as 4GiB or 512MiB (or 0/none: no limit),"
+                                         f" got {text!r}")
+    return int(float(m.group(1)) * (1 << _UNITS[m.group(2)]))
 
 
 def main(argv=None) -> int:
@@ -299,6 +327,13 @@ def main(argv=None) -> int:
         q.add_argument("--serial", action="store_true", help="run in this process, no Dask")
         q.add_argument("--batch-size", type=int, default=1, help="runs per Dask task (1)")
         q.add_argument("--quiet", action="store_true", help="no progress counter on stderr")
+        q.add_argument("--run-timeout", type=_seconds, default=Limits.run_timeout, metavar="SECONDS",
+                       help=f"wall-clock limit per run, then an error row (default {Limits.run_timeout:g}; 0: none)")
+        q.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
+                       help="address-space limit of the process a run executes in, then an error row"
+                            f" (default {size_text(Limits.run_memory)}; 0: none)")
+        q.add_argument("--retries", type=int, default=2,
+                       help="reruns of a task that raised (2); a worker's death is retried by the scheduler")
 
     r = sub.add_parser("run", help="one sweep: a grid or a random sample")
     r.add_argument("fmu", type=Path)
@@ -315,7 +350,6 @@ def main(argv=None) -> int:
     r.add_argument("--reduce", action="append", metavar="SPEC",
                    help="nutation | initial|final|min|max|mean|drift|period(VAR); repeatable")
     r.add_argument("--engine", choices=("lowlevel", "simulate_fmu"), default="lowlevel")
-    r.add_argument("--timeout", type=float, help="wall seconds per run, then an error row")
     r.add_argument("--out", type=Path, required=True, help="output stem: writes STEM.csv/.parquet")
     where(r)
 
@@ -342,8 +376,7 @@ def main(argv=None) -> int:
         if bool(grid) == bool(dist):
             raise SystemExit("give either --grid or --random options")
         fixed = _assignments(args.set, _number)
-        kw = dict(start_time=args.start_time, tolerance=args.tolerance, fixed=fixed, engine=args.engine,
-                  timeout=args.timeout)
+        kw = dict(start_time=args.start_time, tolerance=args.tolerance, fixed=fixed, engine=args.engine)
         reductions = args.reduce or ["final(" + (_first_output(args.fmu)) + ")"]
         sw = (grid_sweep(args.fmu, grid, args.stop_time, args.output_interval, reductions, **kw) if grid
               else random_sweep(args.fmu, dist, args.samples, args.seed, args.stop_time,

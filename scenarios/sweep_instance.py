@@ -25,6 +25,7 @@ from scenarios.sweep_spec import Spec
 _STATS = {"instantiated": 0, "runs": 0, "run_wall_s": 0.0, "run_cpu_s": 0.0}
 _TMP_DIRS: list[str] = []
 _NAMES = itertools.count(1)      # instance names, unique in the process
+SCRATCH_BASE: str | None = None  # where private folders go (a runner is told its worker's folder)
 
 
 @atexit.register
@@ -34,14 +35,15 @@ def _cleanup_tmp() -> None:
 
 
 def _scratch() -> str:
-    """A private folder: inside the Dask worker's own directory (removed with the worker even if
-    the process dies) or, outside a worker, a temporary folder removed at exit."""
-    base = None
-    try:
-        from distributed import get_worker
-        base = get_worker().local_directory
-    except Exception:
-        pass
+    """A private folder: in SCRATCH_BASE, else inside the Dask worker's own directory (removed
+    with the worker even if the process dies), else a temporary folder; removed at exit."""
+    base = SCRATCH_BASE
+    if base is None:
+        try:
+            from distributed import get_worker
+            base = get_worker().local_directory
+        except Exception:
+            pass
     d = tempfile.mkdtemp(prefix="sweep-fmu-", dir=base)
     _TMP_DIRS.append(d)
     return d
@@ -112,12 +114,9 @@ class _Instance:
             for get, vrs, idx in getters:
                 y[k, idx] = get(vrs)
         record(0)
-        deadline = None if spec.timeout is None else time.perf_counter() + spec.timeout
         for k in range(n):
             s.doStep(currentCommunicationPoint=t[k], communicationStepSize=t[k + 1] - t[k])
             record(k + 1)
-            if deadline is not None and time.perf_counter() > deadline:
-                raise TimeoutError(f"run exceeded {spec.timeout:g} s at t = {t[k + 1]:g}")
         s.terminate()
         return t, {name: y[:, i] for i, name in enumerate(names)}
 

@@ -92,3 +92,9 @@ def oscillation_period(t, x, rel_amplitude: float = 1e-9) -> float:
         return math.nan
     tc = zero_crossings(t, x - np.mean(x), rising=True)
     return float((tc[-1] - tc[0]) / (len(tc) - 1)) if len(tc) >= 2 else math.nan
+
+
+def failed_row(reductions: Iterable[str], index: int, point: Mapping, message: str) -> dict:
+    """The table row of a run that produced no outputs: NaN reductions, status 'error'."""
+    return {"run": index, **point, **dict.fromkeys(reduction_columns(reductions), math.nan),
+            "status": "error", "error": message, "warnings": ""}

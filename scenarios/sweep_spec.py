@@ -24,7 +24,6 @@ class Spec:
     tolerance: float | None = None          # None: the FMU's default experiment tolerance
     fixed: tuple[tuple[str, Any], ...] = ()  # start values applied to every run, before the point
     engine: str = "lowlevel"                 # or "simulate_fmu" (fmpy's driver on the same instance)
-    timeout: float | None = None             # wall seconds per run (lowlevel engine), then an error row
 
 
 @dataclass
@@ -47,7 +46,7 @@ class Sweep:
 
 
 def _spec(stop_time, output_interval, reductions, start_time=0.0, tolerance=None, fixed=None,
-          engine="lowlevel", timeout=None) -> Spec:
+          engine="lowlevel") -> Spec:
     for r in reductions:
         parse_reduction(r)
     if engine not in ("lowlevel", "simulate_fmu"):
@@ -56,8 +55,7 @@ def _spec(stop_time, output_interval, reductions, start_time=0.0, tolerance=None
         raise ValueError("need output_interval > 0 and stop_time > start_time")
     return Spec(float(stop_time), float(output_interval), tuple(reductions), float(start_time),
                 None if tolerance is None else float(tolerance),
-                tuple((k, _scalar(v)) for k, v in (fixed or {}).items()), engine,
-                None if timeout is None else float(timeout))
+                tuple((k, _scalar(v)) for k, v in (fixed or {}).items()), engine)
 
 
 def _scalar(v):

@@ -3,16 +3,15 @@ the sweep's speed-up on 2 workers against 1 (the benchmark's)."""
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 
 from scenarios.sweep_spec import Sweep, grid_sweep, random_sweep
-from scenarios.sweep_worker import _instance, worker_stats
+from scenarios.sweep_instance import _Instance
+from scenarios.sweep_worker import Limits, make_payload, run_point, worker_stats
 
 SPINNER_REDUCTIONS = ("nutation", "initial(omega_sleep)", "final(theta)", "drift(E)")
 SATELLITE_REDUCTIONS = ("period(omega[1])", "drift(E)", "drift(T_rot)", "final(omega[1])")
@@ -38,9 +37,11 @@ def satellite_sample(satellite_fmu, n=64, seed=1, stop_time=30.0, output_interva
 
 def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: float = 4.0,
                     output_interval: float = 0.02, tolerance: float = 1e-6) -> dict:
-    """Times one n_runs-point spinner sweep on a 1-worker and a 2-worker LocalCluster and as a
-    plain serial loop (no Dask), interleaved, `repeats` times; medians.  Cluster start-up and the
-    workers' first FMU instantiation are excluded (a warm-up sweep on each cluster first)."""
+    """Times one n_runs-point spinner sweep on a 1-worker and a 2-worker LocalCluster, as a
+    plain serial loop in this process (no Dask, no runner: how the runs were made before the
+    runner processes) and as the same loop through a runner process (``--serial``: the
+    overhead of the runner's pipe and pickles per run), interleaved, `repeats` times; medians.
+    Cluster start-up and the first FMU instantiations are excluded (a warm-up first)."""
     from distributed import Client
 
     from scenarios.sweep import local_cluster, run_sweep
@@ -49,18 +50,21 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
     thetas = np.linspace(0.2, 1.2, math.ceil(n_runs / n_om))
     sweep = spinner_grid(spinner_fmu, omegas, thetas, stop_time, output_interval, tolerance)
     sweep.points = sweep.points[:n_runs]
-    digest = hashlib.sha256(Path(spinner_fmu).read_bytes()).hexdigest()
     warm = Sweep(sweep.fmu, sweep.points[:4], sweep.spec, sweep.parameters)
+    inst = _Instance(str(spinner_fmu))
+    payload, limits = make_payload(spinner_fmu), Limits()
 
     def serial_loop():
-        inst = _instance(digest, str(spinner_fmu), None)
         return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
+
+    def runner_loop():
+        return [run_point(payload, sweep.spec, i, p, limits) for i, p in enumerate(sweep.points)]
 
     def worker_cpu(c):
         return sum(s["run_cpu_s"] for s in c.run(worker_stats).values())
 
-    times: dict[str, list[float]] = {"1": [], "2": [], "serial": []}
-    cpu: dict[str, list[float]] = {"1": [], "2": [], "serial": []}
+    times: dict[str, list[float]] = {"1": [], "2": [], "serial": [], "runner": []}
+    cpu: dict[str, list[float]] = {"1": [], "2": [], "serial": [], "runner": []}
     with contextlib.ExitStack() as stack:
         clients = {}
         for n in (1, 2):
@@ -68,7 +72,8 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
             clients[n] = stack.enter_context(Client(cluster))
         for c in clients.values():
             run_sweep(warm, client=c, progress=False)
-        serial_loop()
+        if repr(serial_loop()) != repr(runner_loop()):  # repr: NaN equals NaN
+            raise RuntimeError("the runner's rows differ from the in-process ones")
         for _ in range(repeats):
             for n, c in clients.items():
                 c0 = worker_cpu(c)
@@ -82,6 +87,11 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
             serial_loop()
             times["serial"].append(time.perf_counter() - t0)
             cpu["serial"].append(time.process_time() - c0)
+            s0 = worker_stats()["run_cpu_s"]
+            t0 = time.perf_counter()
+            runner_loop()
+            times["runner"].append(time.perf_counter() - t0)
+            cpu["runner"].append(worker_stats()["run_cpu_s"] - s0)
     med = {k: float(np.median(v)) for k, v in times.items()}
     med_cpu = {k: float(np.median(v)) for k, v in cpu.items()}
     return dict(n_runs=n_runs, repeats=repeats, times=times, run_cpu=cpu,
@@ -89,6 +99,9 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
                 speedup=med["1"] / med["2"],
                 speedup_vs_serial=med["serial"] / med["2"],
                 serial_per_run=med["serial"] / n_runs,
+                # wall time per run that the runner process (pipe, pickles) adds to in-process runs
+                runner_overhead_per_run=(med["runner"] - med["serial"]) / n_runs,
+                runner_overhead_fraction=med["runner"] / med["serial"] - 1,
                 # wall time per run that Dask adds to the same work done in a plain loop
                 overhead_per_run_1_worker=(med["1"] - med["serial"]) / n_runs,
                 overhead_per_run_2_workers=(2 * med["2"] - med["serial"]) / n_runs,

@@ -86,15 +86,20 @@ def test_invalid_points_become_error_rows(client, spinner_fmu, satellite_fmu):
     assert "m0 = -1.0 is invalid" in df["error"][2]
 
 
-def test_run_aborted_by_timeout_leaves_the_instance_reusable(spinner_fmu, spinner_sweep,
-                                                            spinner_serial):
-    cut = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1],
-                      sweep._spec(**{**SPIN, "reductions": ["final(theta)"], "timeout": 0.0}))
-    df = sweep.run_sweep(cut, serial=True, progress=False)
-    assert df["status"][0] == "error" and df["error"][0].startswith("TimeoutError: run exceeded 0 s")
+def test_run_killed_at_its_wall_clock_limit_the_next_runs_in_a_new_runner(spinner_sweep,
+                                                                          spinner_serial):
     one = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], spinner_sweep.spec)
+    before = sweep.worker_stats()
+    df = sweep.run_sweep(one, serial=True, progress=False, run_timeout=0.01)
+    assert df["status"][0] == "error"
+    assert df["error"][0] == ("run exceeded the 0.01 s wall-clock limit (--run-timeout);"
+                              " its runner process was killed")
+    assert math.isnan(df["final(theta)"][0])
     pd.testing.assert_frame_equal(sweep.run_sweep(one, serial=True, progress=False),
                                   spinner_serial.iloc[:1], check_exact=True)
+    after = sweep.worker_stats()
+    assert after["runners_started"] == before["runners_started"] + 1
+    assert not set(before["runner_pids"]) & set(after["runner_pids"])
 
 
 def test_unknown_parameter_fails_before_running(spinner_fmu):
@@ -105,7 +110,7 @@ def test_unknown_parameter_fails_before_running(spinner_fmu):
         sweep.grid_sweep(spinner_fmu, {"omega0": [1.0]}, reductions=["median(theta)"], **SPIN)
 
 
-def kill_worker_once(marker, victim, digest, path, data, spec, batch):
+def kill_worker_once(marker, victim, payload, spec, batch, limits):
     """The sweep's task, except that the first attempt at the run `victim` kills its worker."""
     if any(i == victim for i, _ in batch):
         try:
@@ -116,7 +121,7 @@ def kill_worker_once(marker, victim, digest, path, data, spec, batch):
             os.write(fd, str(os.getpid()).encode())
             os.close(fd)
             os._exit(13)
-    return sweep.run_batch(digest, path, data, spec, batch)
+    return sweep.run_batch(payload, spec, batch, limits)
 
 
 def test_killed_worker_is_replaced_and_its_runs_rerun_once(client, tmp_path, spinner_sweep,
@@ -134,15 +139,18 @@ def test_killed_worker_is_replaced_and_its_runs_rerun_once(client, tmp_path, spi
     assert dead not in {s["pid"] for s in client.run(sweep.worker_stats).values()}
 
 
-def test_existing_cluster_by_address_and_shipped_fmu_bytes(client, spinner_sweep, spinner_serial):
+def test_existing_cluster_by_address_and_shipped_fmu_bytes(client, spinner_sweep, spinner_serial,
+                                                            tmp_path):
     two = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:2], spinner_sweep.spec,
                       spinner_sweep.parameters)
     df = sweep.run_sweep(two, scheduler=client.scheduler.address, progress=False)  # ships the bytes
     pd.testing.assert_frame_equal(df, spinner_serial.iloc[:2], check_exact=True)
-    # a worker that cannot see the client's path runs a temporary copy of the shipped bytes
-    data = Path(spinner_sweep.fmu).read_bytes()
-    rows = sweep.run_batch("f" * 64, "/nowhere/Spinner.fmu", data, two.spec,
-                           list(enumerate(two.points)))
+    # the payload carries the FMU: its file may be gone once the payload is made
+    copy = tmp_path / "Spinner.fmu"
+    copy.write_bytes(Path(spinner_sweep.fmu).read_bytes())
+    payload = sweep.make_payload(copy)
+    copy.unlink()
+    rows = sweep.run_batch(payload, two.spec, list(enumerate(two.points)))
     assert pd.DataFrame(rows).equals(spinner_serial.iloc[:2])
 
 
