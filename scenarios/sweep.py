@@ -59,7 +59,8 @@ from scenarios.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_pe
                                     parse_reduction, recorded_variables, reduce_run, reduction_columns)
 from scenarios.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
 from scenarios.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
-                                     measure_speedup, satellite_sample, spinner_grid)
+                                     measure_runner_overhead, measure_speedup, satellite_sample,
+                                     spinner_grid)
 from scenarios.sweep_worker import (Limits, Payload, deliver, make_payload, run_batch,  # noqa: F401
                                     size_text, sources_zip, worker_stats)
 
@@ -364,7 +365,7 @@ def main(argv=None) -> int:
     q.add_argument("--satellite", type=Path)
     q.add_argument("--out", type=Path, required=True, help="PNG file")
 
-    b = sub.add_parser("benchmark", help="measure_speedup on a 32-run spinner sweep")
+    b = sub.add_parser("benchmark", help="measure_speedup on a 32-run spinner sweep, measure_runner_overhead")
     b.add_argument("fmu", type=Path)
     b.add_argument("--runs", type=int, default=32)
 
@@ -409,9 +410,9 @@ def main(argv=None) -> int:
         print(f"wrote {sweep_plots.plot_studies(read(args.spinner), read(args.satellite), args.out)}")
         return 0
     if args.cmd == "benchmark":
-        res = measure_speedup(args.fmu, args.runs)
-        for k, v in res.items():
-            print(f"{k}: {v}")
+        for res in (measure_speedup(args.fmu, args.runs), measure_runner_overhead(args.fmu)):
+            for k, v in res.items():
+                print(f"{k}: {v}")
         return 0
     return 2
 

@@ -110,3 +110,42 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
                 # wall-time differences are scheduling and contention, not extra computation
                 run_cpu_per_run={k: v / n_runs for k, v in med_cpu.items()},
                 load_average=os.getloadavg())
+
+
+def measure_runner_overhead(fmu, n_runs: int = 200, repeats: int = 5, stop_time: float = 0.01,
+                            output_interval: float = 0.01) -> dict:
+    """The fixed cost per run of the runner process (a request and a row through its pipes,
+    pickled) against the same run made in this process: n_runs runs of one short step each,
+    so that the run itself costs little, both ways interleaved `repeats` times; medians per run.
+    The rows must be equal."""
+    sweep = grid_sweep(fmu, {"omega0": np.linspace(1.0, 40.0, n_runs)}, stop_time, output_interval,
+                       ("final(theta)",))
+    inst = _Instance(str(fmu))
+    payload, limits = make_payload(fmu), Limits()
+
+    def in_process():
+        return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
+
+    def runner():
+        return [run_point(payload, sweep.spec, i, p, limits) for i, p in enumerate(sweep.points)]
+
+    if repr(in_process()) != repr(runner()):  # warm-up (the runner starts, loads the FMU); repr: NaN == NaN
+        raise RuntimeError("the runner's rows differ from the in-process ones")
+    times: dict[str, list[float]] = {"in_process": [], "runner": []}
+    for _ in range(repeats):
+        for name, loop in (("in_process", in_process), ("runner", runner)):
+            t0 = time.perf_counter()
+            loop()
+            times[name].append((time.perf_counter() - t0) / n_runs)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    # the pipes and pickles alone: a request the runner answers without work (the FMU is loaded)
+    from scenarios.sweep_worker import _payload_files, _runner
+    fmu_path, sources = _payload_files(payload)
+    r = _runner(sources, limits)
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        r.request(("load", payload.fmu_digest, fmu_path), 10.0)
+    round_trip = (time.perf_counter() - t0) / 1000
+    return dict(n_runs=n_runs, repeats=repeats, per_run=times, in_process_per_run=med["in_process"],
+                runner_per_run=med["runner"], runner_overhead_per_run=med["runner"] - med["in_process"],
+                round_trip=round_trip, load_average=os.getloadavg())

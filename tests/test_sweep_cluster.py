@@ -30,8 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SWEEP = [sys.executable, str(ROOT / "scenarios" / "sweep.py"), "run"]
 DASK = str(Path(sys.executable).with_name("dask"))
 
-# 16 runs of ~0.3 s: long enough to kill a worker while runs remain, short enough for the suite
-GRID = ["--grid", "omega0=2:40:8", "--grid", "theta0=0.3,1.1", "--stop-time", "10",
+# 16 runs of ~0.1 s CPU each: a worker killed at the first progress line (2 rows done) has runs
+# left to lose, and the file stays short
+GRID = ["--grid", "omega0=2:40:8", "--grid", "theta0=0.3,1.1", "--stop-time", "4",
         "--output-interval", "0.01", "--reduce", "nutation", "--reduce", "drift(E)"]
 N_RUNS = 16
 
