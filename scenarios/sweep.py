@@ -2,18 +2,30 @@
 
 A sweep is an FMU, a list of parameter points (a cartesian grid or a seeded random sample over any
 of the FMU's parameters), a time grid and the reductions that turn each run's outputs into a few
-numbers.  It runs on a Dask ``LocalCluster`` of worker *processes* (the FMU's Python model runs in
-the worker's interpreter and holds the GIL, so threads would not run in parallel), on an existing
-cluster given its scheduler address, or serially in this process (the same code, no Dask).
+numbers.  It runs on a Dask ``LocalCluster`` of worker *processes* (the FMU's Python model holds
+the GIL, so threads would not run in parallel), on an existing cluster given its scheduler
+address, or serially in this process (no Dask).  In all three the runs execute in runner
+processes, one per worker thread, so the table is the same bit for bit.
 
 The modules, one job each: ``sweep_spec`` (the definition), ``sweep_reduce`` (the reductions),
-``sweep_worker`` (the task on the workers), ``sweep_studies`` (the two standard studies and the
-speed-up measurement), this module (the Dask client and the command line; it re-exports the
-public names of the others). Each worker process extracts and instantiates an FMU once and
-reuses that instance with ``fmi2Reset`` for all of its runs (one instance per worker thread).  A run the FMU refuses
-(``fmi2Error``) becomes a row with status ``error`` and the FMU's log message; a worker that dies is
-replaced by its nanny and Dask reruns its tasks (they are pure: same key, same row); the table is
-keyed by the run index and assembled sorted, so no row is lost or duplicated.
+``sweep_instance`` (one FMU instance that runs points), ``sweep_runner`` (the process the runs
+execute in), ``sweep_worker`` (the task on the workers: the payload's files, the runners, the
+limits), ``sweep_studies`` (the two standard studies and the speed and overhead measurements),
+this module (the Dask client and the command line; it re-exports the public names of the others).
+
+What is guaranteed:
+- Every worker gets the FMU's bytes and the runner's sources with the tasks (the result of a task
+  the scheduler can compute again, never data scattered to one worker), also a worker that joins
+  or is restarted mid-sweep.  A runner loads each FMU once (by its SHA-256) and reuses the
+  instance with ``fmi2Reset``.
+- A run that takes longer than ``--run-timeout`` (default 300 s) is killed with its runner and
+  becomes an error row "run exceeded the 300 s wall-clock limit"; a run that exhausts
+  ``--run-memory`` (default 4 GiB of address space, RLIMIT_AS of the runner) becomes an error row
+  "run exceeded the 4 GiB address-space limit ..."; a run the FMU refuses (``fmi2Error``) an error
+  row with the FMU's message.  None of these is retried.
+- A worker that dies is replaced by its nanny and Dask reruns its tasks (they are pure: same key,
+  same row); the table is keyed by the run index and assembled sorted, so no row is lost or
+  duplicated (``_assemble`` fails loudly otherwise).
 
 Reductions (the column name is the spec itself):
 
@@ -34,10 +46,11 @@ Command line (``python scenarios/sweep.py -h``)::
     python scenarios/sweep.py studies --fmu-dir build --out results    # both standard studies + plot
     python scenarios/sweep.py plot --spinner results/spinner_grid.parquet \
         --satellite results/satellite_sample.parquet --out results/sweep_studies.png
-    python scenarios/sweep.py benchmark build/Spinner.fmu   # measure_speedup: 1 vs 2 workers
+    python scenarios/sweep.py benchmark build/Spinner.fmu   # 1 vs 2 workers; the runner's overhead
     ... --workers 4                          # LocalCluster size (default 2, one thread each)
     ... --scheduler tcp://host:8786          # an existing cluster instead
-    ... --serial                             # no Dask at all
+    ... --serial                             # no Dask at all (the same runner process)
+    ... --run-timeout 60 --run-memory 2GiB   # per-run limits (defaults 300 s, 4 GiB; 0: none)
 """
 from __future__ import annotations
 
@@ -325,7 +338,8 @@ def main(argv=None) -> int:
     def where(q):
         q.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (2)")
         q.add_argument("--scheduler", help="address of an existing Dask scheduler, tcp://host:8786")
-        q.add_argument("--serial", action="store_true", help="run in this process, no Dask")
+        q.add_argument("--serial", action="store_true",
+                       help="no Dask: the runs in one runner process started from this one")
         q.add_argument("--batch-size", type=int, default=1, help="runs per Dask task (1)")
         q.add_argument("--quiet", action="store_true", help="no progress counter on stderr")
         q.add_argument("--run-timeout", type=_seconds, default=Limits.run_timeout, metavar="SECONDS",

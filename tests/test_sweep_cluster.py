@@ -30,11 +30,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SWEEP = [sys.executable, str(ROOT / "scenarios" / "sweep.py"), "run"]
 DASK = str(Path(sys.executable).with_name("dask"))
 
-# 16 runs of ~0.1 s CPU each: a worker killed at the first progress line (2 rows done) has runs
-# left to lose, and the file stays short
-GRID = ["--grid", "omega0=2:40:8", "--grid", "theta0=0.3,1.1", "--stop-time", "4",
-        "--output-interval", "0.01", "--reduce", "nutation", "--reduce", "drift(E)"]
-N_RUNS = 16
+# 12 runs of ~0.1 s CPU each: a worker killed at the first progress line (2 rows done) has runs
+# left to lose, and the file stays short (no nutation columns: the command line draws no plot)
+GRID = ["--grid", "omega0=2:40:6", "--grid", "theta0=0.3,1.1", "--stop-time", "4",
+        "--output-interval", "0.01", "--reduce", "max(theta)", "--reduce", "final(psi)",
+        "--reduce", "drift(E)"]
+N_RUNS = 12
 
 LIMITS_FMU = '''
 import os
@@ -177,6 +178,7 @@ def sweep_killing(cmd, victims, out: Path):
     """Run the sweep's command line; when its progress counter first reports (10 % of the runs
     done), SIGKILL the worker processes victims() names. Returns (table, killed pids, the runner
     pids that were under them)."""
+    t0 = time.monotonic()
     p = start([*cmd, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stderr is not None
@@ -188,8 +190,11 @@ def sweep_killing(cmd, victims, out: Path):
         runners = [r.pid for pid in killed for r in runners_under(pid)]
         for pid in killed:
             os.kill(pid, signal.SIGKILL)
+        t_kill = time.monotonic() - t0
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
+        print(f"{line.strip()}: SIGKILLed {len(killed)} worker(s) at {t_kill:.1f} s, each with a runner;"
+              f" the command ended at {time.monotonic() - t0:.1f} s")
     finally:
         stop(p)
     return pd.read_parquet(out.with_suffix(".parquet")), killed, runners
