@@ -111,8 +111,13 @@ def main(argv=None) -> int:
     ap.add_argument("--scratch", help="folder for the extracted FMUs")
     args = ap.parse_args(argv)
     if args.memory:
-        import resource
-        resource.setrlimit(resource.RLIMIT_AS, (args.memory, args.memory))
+        try:
+            import resource
+        except ImportError:  # not POSIX: the limit cannot be set here, say so once
+            print(f"sweep_runner: no RLIMIT_AS here, the {size_text(args.memory)} limit is not enforced",
+                  file=sys.stderr)
+        else:
+            resource.setrlimit(resource.RLIMIT_AS, (args.memory, args.memory))
     _exit_with_parent()
     replies = os.dup(1)
     os.dup2(2, 1)

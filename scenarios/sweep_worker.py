@@ -246,16 +246,17 @@ def run_point(payload: Payload, spec: Spec, index: int, point: dict, limits: Lim
 
 def _run_point(r: Runner, fmu: str, payload: Payload, spec: Spec, index: int, point: dict,
                limits: Limits) -> dict:
+    load_timeout = max(LOAD_TIMEOUT, limits.run_timeout or 0)
     try:
         if payload.fmu_digest not in r.loaded:
-            kind, msg = r.request(("load", payload.fmu_digest, fmu), max(LOAD_TIMEOUT, limits.run_timeout or 0))
+            kind, msg = r.request(("load", payload.fmu_digest, fmu), load_timeout)
             if kind != "loaded":
                 return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}: {msg}")
             r.loaded.add(payload.fmu_digest)
             _STATS["instantiated"] += 1
     except TimeoutError:
         return failed_row(spec.reductions, index, point,
-                          f"cannot instantiate {payload.fmu_name}: no answer within {LOAD_TIMEOUT:g} s")
+                          f"cannot instantiate {payload.fmu_name}: no answer within {load_timeout:g} s")
     except RunnerGone as exc:
         return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}:"
                           f" its runner process ended ({exc}) under {_limit_text(limits)}")

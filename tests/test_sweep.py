@@ -205,3 +205,47 @@ def test_command_line_writes_table_and_plot(spinner_fmu, tmp_path):
     df = pd.read_parquet(out.with_suffix(".parquet"))
     assert len(df) == 4 and (df["status"] == "ok").all()
     assert out.with_suffix(".csv").exists() and out.with_suffix(".png").stat().st_size > 10_000
+
+
+def test_a_runner_killed_under_its_run_gives_an_error_row_and_the_next_run_a_new_runner(
+        spinner_sweep, spinner_serial):
+    import signal
+    import threading
+    one = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], spinner_sweep.spec)
+    sweep.run_sweep(one, serial=True, progress=False)      # this process's runner is up
+    (pid,) = sweep.worker_stats()["runner_pids"]
+    long = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1],
+                       sweep._spec(60.0, 0.01, ["final(theta)"]))
+    killer = threading.Timer(0.5, os.kill, (pid, signal.SIGKILL))
+    killer.start()
+    try:
+        df = sweep.run_sweep(long, serial=True, progress=False)
+    finally:
+        killer.cancel()
+    assert df["status"][0] == "error", "the run ended before its runner was killed"
+    assert df["error"][0] == ("the run's runner process ended (killed by SIGKILL) under the 4 GiB"
+                              " address-space limit")
+    pd.testing.assert_frame_equal(sweep.run_sweep(one, serial=True, progress=False),
+                                  spinner_serial.iloc[:1], check_exact=True)
+    assert pid not in sweep.worker_stats()["runner_pids"]
+
+
+def test_limit_options_and_the_memory_verdict():
+    from scenarios.sweep_runner import exceeded_memory, size_text
+    assert sweep._size("4GiB") == 4 << 30 and sweep._size("512MiB") == 512 << 20
+    assert sweep._size("1.5 G") == 3 << 29 and sweep._size("none") is None and sweep._size("0") is None
+    for bad in ("12", "-1GiB", "4 GB of RAM"):
+        with pytest.raises(Exception, match="expected a size such as 4GiB"):
+            sweep._size(bad)
+    assert sweep._seconds("60") == 60.0 and sweep._seconds("0") is None
+    assert size_text(4 << 30) == "4 GiB" and size_text(768 << 20) == "768 MiB"
+    assert size_text(3 << 29) == "1.5 GiB"
+    limit = 1 << 30
+    failed = {"status": "error", "error": "fmi2DoStep failed with status 4 (fatal)."}
+    named = {"status": "error", "error": "fmi2DoStep: MemoryError: (list.append in f)"}
+    assert exceeded_memory(named, limit, 200 << 20, 200 << 20)              # named: whatever the peak
+    assert exceeded_memory(failed, limit, 200 << 20, 600 << 20)             # the run took the peak past half
+    assert not exceeded_memory(failed, limit, 600 << 20, 600 << 20)         # the peak is older than the run
+    assert not exceeded_memory(failed, limit, 200 << 20, 400 << 20)         # below half the limit
+    assert not exceeded_memory({"status": "ok", "error": ""}, limit, 0, 1 << 30)
+    assert not exceeded_memory(named, 0, 0, 1 << 40)                        # no limit, no verdict
