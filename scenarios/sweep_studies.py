@@ -35,6 +35,24 @@ def satellite_sample(satellite_fmu, n=64, seed=1, stop_time=30.0, output_interva
                         SATELLITE_REDUCTIONS, **kw)
 
 
+def _loops(sweep: Sweep):
+    """Two loops over the sweep's points that return the rows: on an instance in this process
+    (how runs were made before the runner processes) and through this process's runner
+    (``--serial``); run once here, warming both up, and their rows must be equal."""
+    inst = _Instance(sweep.fmu)
+    payload, limits = make_payload(sweep.fmu), Limits()
+
+    def in_process():
+        return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
+
+    def through_runner():
+        return [run_point(payload, sweep.spec, i, p, limits) for i, p in enumerate(sweep.points)]
+
+    if repr(in_process()) != repr(through_runner()):  # repr: NaN equals NaN
+        raise RuntimeError("the runner's rows differ from the in-process ones")
+    return in_process, through_runner
+
+
 def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: float = 4.0,
                     output_interval: float = 0.02, tolerance: float = 1e-6) -> dict:
     """Times one n_runs-point spinner sweep on a 1-worker and a 2-worker LocalCluster, as a
@@ -51,14 +69,7 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
     sweep = spinner_grid(spinner_fmu, omegas, thetas, stop_time, output_interval, tolerance)
     sweep.points = sweep.points[:n_runs]
     warm = Sweep(sweep.fmu, sweep.points[:4], sweep.spec, sweep.parameters)
-    inst = _Instance(str(spinner_fmu))
-    payload, limits = make_payload(spinner_fmu), Limits()
-
-    def serial_loop():
-        return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
-
-    def runner_loop():
-        return [run_point(payload, sweep.spec, i, p, limits) for i, p in enumerate(sweep.points)]
+    serial_loop, runner_loop = _loops(sweep)
 
     def worker_cpu(c):
         return sum(s["run_cpu_s"] for s in c.run(worker_stats).values())
@@ -72,8 +83,6 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
             clients[n] = stack.enter_context(Client(cluster))
         for c in clients.values():
             run_sweep(warm, client=c, progress=False)
-        if repr(serial_loop()) != repr(runner_loop()):  # repr: NaN equals NaN
-            raise RuntimeError("the runner's rows differ from the in-process ones")
         for _ in range(repeats):
             for n, c in clients.items():
                 c0 = worker_cpu(c)
@@ -120,17 +129,7 @@ def measure_runner_overhead(fmu, n_runs: int = 200, repeats: int = 5, stop_time:
     The rows must be equal."""
     sweep = grid_sweep(fmu, {"omega0": np.linspace(1.0, 40.0, n_runs)}, stop_time, output_interval,
                        ("final(theta)",))
-    inst = _Instance(str(fmu))
-    payload, limits = make_payload(fmu), Limits()
-
-    def in_process():
-        return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
-
-    def runner():
-        return [run_point(payload, sweep.spec, i, p, limits) for i, p in enumerate(sweep.points)]
-
-    if repr(in_process()) != repr(runner()):  # warm-up (the runner starts, loads the FMU); repr: NaN == NaN
-        raise RuntimeError("the runner's rows differ from the in-process ones")
+    in_process, runner = _loops(sweep)
     times: dict[str, list[float]] = {"in_process": [], "runner": []}
     for _ in range(repeats):
         for name, loop in (("in_process", in_process), ("runner", runner)):
@@ -140,8 +139,9 @@ def measure_runner_overhead(fmu, n_runs: int = 200, repeats: int = 5, stop_time:
     med = {k: float(np.median(v)) for k, v in times.items()}
     # the pipes and pickles alone: a request the runner answers without work (the FMU is loaded)
     from scenarios.sweep_worker import _payload_files, _runner
+    payload = make_payload(fmu)
     fmu_path, sources = _payload_files(payload)
-    r = _runner(sources, limits)
+    r = _runner(sources, Limits())
     t0 = time.perf_counter()
     for _ in range(1000):
         r.request(("load", payload.fmu_digest, fmu_path), 10.0)
