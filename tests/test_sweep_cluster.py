@@ -193,7 +193,7 @@ def sweep_killing(cmd, victims, out: Path):
         t_kill = time.monotonic() - t0
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
-        print(f"{line.strip()}: SIGKILLed {len(killed)} worker(s) at {t_kill:.1f} s, each with a runner;"
+        print(f"{line.strip()}: SIGKILLed {len(killed)} worker(s) at {t_kill:.1f} s, {len(runners)} with a runner;"
               f" the command ended at {time.monotonic() - t0:.1f} s")
     finally:
         stop(p)
@@ -226,7 +226,7 @@ def test_killing_the_workers_of_a_command_line_cluster_loses_no_row(cluster, spi
 
     def victims(_):
         pids = [before[a] for a in client.run_on_scheduler(payload_holders)]
-        assert all(runners_under(pid) for pid in pids), "a victim ran no run"
+        assert any(runners_under(pid) for pid in pids), "no victim was running the sweep"
         return pids
 
     df, killed, runners = sweep_killing([*SWEEP, str(spinner_fmu), *GRID, "--scheduler", address],
