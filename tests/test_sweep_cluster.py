@@ -265,13 +265,14 @@ def test_runs_past_their_limits_are_error_rows_started_once(cluster, limits_fmu,
     address, client, log = cluster
     trace.write_text("")
     out = tmp_path / "limits"
-    subprocess.run([*SWEEP, str(limits_fmu), "--grid", "mode=0,1,2", "--grid", "tag=1,2", "--stop-time", "1",
+    subprocess.run([*SWEEP, str(limits_fmu), "--grid", "mode=1,2,0", "--grid", "tag=1,2", "--stop-time", "1",
                     "--output-interval", "0.1", "--run-timeout", "2", "--run-memory", "768MiB",
                     "--scheduler", address, "--quiet", "--out", str(out)],
                    check=True, capture_output=True, timeout=300)
     df = pd.read_parquet(out.with_suffix(".parquet"))
     assert list(df["run"]) == list(range(6))
-    ok, hung, hog = (df[df["mode"] == m] for m in (0, 1, 2))
+    ok, hung, hog = (df[df["mode"] == m] for m in (0, 1, 2))   # the limits' runs first, then the others
+    assert len(ok) == len(hung) == len(hog) == 2
     assert (ok["status"] == "ok").all()
     np.testing.assert_allclose(ok["final(x)"], math.exp(-1.0), rtol=1e-12)
     assert (hung["status"] == "error").all() and hung["final(x)"].isna().all()
