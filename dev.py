@@ -69,6 +69,11 @@ def main(argv: list[str]) -> int:
 XDIST = ["-n", "2", "--dist", "loadfile"]
 
 
+def _is_test_path(arg: str) -> bool:
+    """A test file, folder or node id given on the command line (then only those run)."""
+    return not arg.startswith("-") and Path(ROOT, arg.split("::")[0]).exists()
+
+
 def test(args: list[str]) -> int:
     """ruff and mypy (configured in pyproject.toml), then pytest; every step runs, and the
     result fails if any of them does."""
@@ -76,7 +81,8 @@ def test(args: list[str]) -> int:
     args = [a for a in args if a != "--quick"]
     steps = [["-m", "ruff", "check", str(ROOT)],
              ["-m", "mypy", "--config-file", str(ROOT / "pyproject.toml")],
-             ["-m", "pytest", str(ROOT / "tests"), *(["-m", "not fmu and not slow"] if quick else []),
+             ["-m", "pytest", *([] if any(_is_test_path(a) for a in args) else [str(ROOT / "tests")]),
+              *(["-m", "not fmu and not slow"] if quick else []),
               *([] if quick or any(a.startswith(("-n", "--numprocesses")) for a in args) else XDIST),
               *args]]
     codes = []
