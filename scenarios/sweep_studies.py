@@ -3,16 +3,15 @@ the sweep's speed-up on 2 workers against 1 (the benchmark's)."""
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 
 from scenarios.sweep_spec import Sweep, grid_sweep, random_sweep
-from scenarios.sweep_worker import _instance, worker_stats
+from scenarios.sweep_instance import _Instance
+from scenarios.sweep_worker import Limits, make_payload, run_point, worker_stats
 
 SPINNER_REDUCTIONS = ("nutation", "initial(omega_sleep)", "final(theta)", "drift(E)")
 SATELLITE_REDUCTIONS = ("period(omega[1])", "drift(E)", "drift(T_rot)", "final(omega[1])")
@@ -36,11 +35,31 @@ def satellite_sample(satellite_fmu, n=64, seed=1, stop_time=30.0, output_interva
                         SATELLITE_REDUCTIONS, **kw)
 
 
+def _loops(sweep: Sweep):
+    """Two loops over the sweep's points that return the rows: on an instance in this process
+    (how runs were made before the runner processes) and through this process's runner
+    (``--serial``); run once here, warming both up, and their rows must be equal."""
+    inst = _Instance(sweep.fmu)
+    payload, limits = make_payload(sweep.fmu), Limits()
+
+    def in_process():
+        return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
+
+    def through_runner():
+        return [run_point(payload, sweep.spec, i, p, limits) for i, p in enumerate(sweep.points)]
+
+    if repr(in_process()) != repr(through_runner()):  # repr: NaN equals NaN
+        raise RuntimeError("the runner's rows differ from the in-process ones")
+    return in_process, through_runner
+
+
 def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: float = 4.0,
                     output_interval: float = 0.02, tolerance: float = 1e-6) -> dict:
-    """Times one n_runs-point spinner sweep on a 1-worker and a 2-worker LocalCluster and as a
-    plain serial loop (no Dask), interleaved, `repeats` times; medians.  Cluster start-up and the
-    workers' first FMU instantiation are excluded (a warm-up sweep on each cluster first)."""
+    """Times one n_runs-point spinner sweep on a 1-worker and a 2-worker LocalCluster, as a
+    plain serial loop in this process (no Dask, no runner: how the runs were made before the
+    runner processes) and as the same loop through a runner process (``--serial``: the
+    overhead of the runner's pipe and pickles per run), interleaved, `repeats` times; medians.
+    Cluster start-up and the first FMU instantiations are excluded (a warm-up first)."""
     from distributed import Client
 
     from scenarios.sweep import local_cluster, run_sweep
@@ -49,18 +68,14 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
     thetas = np.linspace(0.2, 1.2, math.ceil(n_runs / n_om))
     sweep = spinner_grid(spinner_fmu, omegas, thetas, stop_time, output_interval, tolerance)
     sweep.points = sweep.points[:n_runs]
-    digest = hashlib.sha256(Path(spinner_fmu).read_bytes()).hexdigest()
     warm = Sweep(sweep.fmu, sweep.points[:4], sweep.spec, sweep.parameters)
-
-    def serial_loop():
-        inst = _instance(digest, str(spinner_fmu), None)
-        return [inst.run(sweep.spec, i, p) for i, p in enumerate(sweep.points)]
+    serial_loop, runner_loop = _loops(sweep)
 
     def worker_cpu(c):
         return sum(s["run_cpu_s"] for s in c.run(worker_stats).values())
 
-    times: dict[str, list[float]] = {"1": [], "2": [], "serial": []}
-    cpu: dict[str, list[float]] = {"1": [], "2": [], "serial": []}
+    times: dict[str, list[float]] = {"1": [], "2": [], "serial": [], "runner": []}
+    cpu: dict[str, list[float]] = {"1": [], "2": [], "serial": [], "runner": []}
     with contextlib.ExitStack() as stack:
         clients = {}
         for n in (1, 2):
@@ -68,7 +83,6 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
             clients[n] = stack.enter_context(Client(cluster))
         for c in clients.values():
             run_sweep(warm, client=c, progress=False)
-        serial_loop()
         for _ in range(repeats):
             for n, c in clients.items():
                 c0 = worker_cpu(c)
@@ -82,6 +96,11 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
             serial_loop()
             times["serial"].append(time.perf_counter() - t0)
             cpu["serial"].append(time.process_time() - c0)
+            s0 = worker_stats()["run_cpu_s"]
+            t0 = time.perf_counter()
+            runner_loop()
+            times["runner"].append(time.perf_counter() - t0)
+            cpu["runner"].append(worker_stats()["run_cpu_s"] - s0)
     med = {k: float(np.median(v)) for k, v in times.items()}
     med_cpu = {k: float(np.median(v)) for k, v in cpu.items()}
     return dict(n_runs=n_runs, repeats=repeats, times=times, run_cpu=cpu,
@@ -89,6 +108,9 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
                 speedup=med["1"] / med["2"],
                 speedup_vs_serial=med["serial"] / med["2"],
                 serial_per_run=med["serial"] / n_runs,
+                # wall time per run that the runner process (pipe, pickles) adds to in-process runs
+                runner_overhead_per_run=(med["runner"] - med["serial"]) / n_runs,
+                runner_overhead_fraction=med["runner"] / med["serial"] - 1,
                 # wall time per run that Dask adds to the same work done in a plain loop
                 overhead_per_run_1_worker=(med["1"] - med["serial"]) / n_runs,
                 overhead_per_run_2_workers=(2 * med["2"] - med["serial"]) / n_runs,
@@ -97,3 +119,33 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
                 # wall-time differences are scheduling and contention, not extra computation
                 run_cpu_per_run={k: v / n_runs for k, v in med_cpu.items()},
                 load_average=os.getloadavg())
+
+
+def measure_runner_overhead(fmu, n_runs: int = 200, repeats: int = 5, stop_time: float = 0.01,
+                            output_interval: float = 0.01) -> dict:
+    """The fixed cost per run of the runner process (a request and a row through its pipes,
+    pickled) against the same run made in this process: n_runs runs of one short step each,
+    so that the run itself costs little, both ways interleaved `repeats` times; medians per run.
+    The rows must be equal."""
+    sweep = grid_sweep(fmu, {"omega0": np.linspace(1.0, 40.0, n_runs)}, stop_time, output_interval,
+                       ("final(theta)",))
+    in_process, runner = _loops(sweep)
+    times: dict[str, list[float]] = {"in_process": [], "runner": []}
+    for _ in range(repeats):
+        for name, loop in (("in_process", in_process), ("runner", runner)):
+            t0 = time.perf_counter()
+            loop()
+            times[name].append((time.perf_counter() - t0) / n_runs)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    # the pipes and pickles alone: a request the runner answers without work (the FMU is loaded)
+    from scenarios.sweep_worker import _payload_files, _runner
+    payload = make_payload(fmu)
+    fmu_path, sources = _payload_files(payload)
+    r = _runner(sources, Limits())
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        r.request(("load", payload.fmu_digest, fmu_path), 10.0)
+    round_trip = (time.perf_counter() - t0) / 1000
+    return dict(n_runs=n_runs, repeats=repeats, per_run=times, in_process_per_run=med["in_process"],
+                runner_per_run=med["runner"], runner_overhead_per_run=med["runner"] - med["in_process"],
+                round_trip=round_trip, load_average=os.getloadavg())

@@ -1,193 +1,285 @@
-"""The worker side of a sweep: one FMU instance per (FMU content, worker thread), reused with
-fmi2Reset for every point it runs; the task ``run_batch`` that Dask (or a serial loop) calls.
+"""The worker side of a sweep: the task ``run_batch`` that Dask (or the serial loop) calls, and
+the runner processes it hands the runs to.
 
-The instance is a ``harness.Fmu``; its log messages reach it through the harness's one
-process-lived logger (fmpy's logger proxy keeps ONE process-wide target, so a second callbacks
-struct would redirect every earlier instance's messages), routed by the instance's name.
+What a worker needs comes with the task, never from data that lives on one worker: the
+``Payload`` (the FMU's bytes and a zip of the runner's sources, each with its SHA-256) is the
+result of a task whose definition the scheduler keeps, so a worker that joins late fetches it
+from any worker holding it, and if the last one died the scheduler computes it again (data
+given to ``client.scatter`` is lost with its worker instead: "... lose scattered data, which
+can't be recovered", and every run waiting for it fails). A worker writes the payload's files
+once per process, by hash.
+
+Each worker thread runs its points in one long-lived runner process (``sweep_runner``) that
+executes the payload's sources (whatever the worker has installed), loads each FMU once and
+lives under the address-space limit. A run gets ``Limits.run_timeout`` seconds: past that the
+runner is killed and the run becomes an error row; the next run starts a new runner. A run
+that exhausted its memory is an error row too (the runner says so, then exits), and so is a run
+whose runner died under it. None of them raise: Dask retries only tasks that raise or whose
+*worker* died, so a run that hit a limit is never repeated, and a run whose worker died is.
 """
 from __future__ import annotations
 
 import atexit
-import itertools
-import math
+import hashlib
+import io
 import os
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
 import threading
 import time
+import zipfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Sequence
 
-import numpy as np
-
-from scenarios import harness
-from scenarios.sweep_reduce import recorded_variables, reduce_run, reduction_columns
+from scenarios.sweep_reduce import failed_row
+from scenarios.sweep_runner import recv, send, size_text
 from scenarios.sweep_spec import Spec
 
+HERE = Path(__file__).resolve().parent
 
-_CACHE: dict[tuple[str, int], "_Instance"] = {}
-_STATS = {"instantiated": 0, "runs": 0, "run_wall_s": 0.0, "run_cpu_s": 0.0}
-_TMP_DIRS: list[str] = []
-_NAMES = itertools.count(1)      # instance names, unique in the process
+# what the runner process imports (scenarios.sweep_runner and what it runs)
+RUNNER_MODULES = ("__init__", "harness", "analysis", "sweep_spec", "sweep_reduce", "sweep_instance",
+                  "sweep_runner")
+LOAD_TIMEOUT = 120.0   # s for a new runner to start and load an FMU (not counted in a run's limit)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What one run may take: wall-clock seconds, and the address space (bytes, RLIMIT_AS) of
+    the runner process it runs in; None: no limit."""
+    run_timeout: float | None = 300.0
+    run_memory: int | None = 4 << 30
+
+
+@dataclass(frozen=True)
+class Payload:
+    """What a worker needs to run a sweep's points: the FMU's bytes and the runner's sources."""
+    fmu_name: str
+    fmu_digest: str
+    fmu: bytes
+    sources_digest: str
+    sources: bytes
+
+
+def sources_zip(modules: Sequence[str]) -> bytes:
+    """The scenarios modules as a zip that Python imports from (fixed timestamps: the same
+    sources always give the same bytes)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name in modules:
+            info = zipfile.ZipInfo(f"scenarios/{name}.py", date_time=(2000, 1, 1, 0, 0, 0))
+            z.writestr(info, (HERE / f"{name}.py").read_bytes())
+    return buf.getvalue()
+
+
+def make_payload(fmu) -> Payload:
+    data = Path(fmu).read_bytes()
+    src = sources_zip(RUNNER_MODULES)
+    return Payload(Path(fmu).name, hashlib.sha256(data).hexdigest(), data,
+                   hashlib.sha256(src).hexdigest(), src)
+
+
+def deliver(payload: Payload) -> Payload:
+    """The task whose result the run tasks depend on (the identity: its definition holds it)."""
+    return payload
+
+
+# --- per process: the payload's files, the runners ------------------------------------------------
+
+_FILES: dict[tuple[str, str], tuple[str, str]] = {}
+_RUNNERS: dict[int, "Runner"] = {}
+_STATS = {"instantiated": 0, "runs": 0, "run_wall_s": 0.0, "run_cpu_s": 0.0, "runners_started": 0}
+_LOCK = threading.Lock()
+_DIR: list[str] = []
+
+
+def _cache_dir() -> str:
+    """This process's folder for payload files and extracted FMUs: inside the Dask worker's own
+    directory (removed with the worker, even after a SIGKILL) or a temporary one; removed at exit."""
+    if not _DIR:
+        base = None
+        if "distributed" in sys.modules:  # in a Dask worker (never import it just to ask)
+            try:
+                from distributed import get_worker
+                base = get_worker().local_directory
+            except Exception:
+                pass
+        _DIR.append(tempfile.mkdtemp(prefix="sweep-cache-", dir=base))
+    return _DIR[0]
+
+
+def _payload_files(p: Payload) -> tuple[str, str]:
+    """(FMU path, sources zip path), written once per process and payload."""
+    key = (p.fmu_digest, p.sources_digest)
+    with _LOCK:
+        if key not in _FILES:
+            d = Path(_cache_dir())
+            fmu = d / p.fmu_digest / p.fmu_name
+            src = d / f"sources-{p.sources_digest}.zip"
+            for path, data in ((fmu, p.fmu), (src, p.sources)):
+                if not path.exists():
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_name(path.name + ".part")
+                    tmp.write_bytes(data)
+                    tmp.replace(path)
+            _FILES[key] = (str(fmu), str(src))
+        return _FILES[key]
+
+
+class RunnerGone(Exception):
+    """The runner process ended during a request (its exit code or signal in the message)."""
+
+
+class Runner:
+    """One runner process (``python -P -m scenarios.sweep_runner``) running the given sources."""
+
+    def __init__(self, sources: str, memory: int | None):
+        self.sources, self.memory = sources, memory
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([sources, *filter(None, [env.get("PYTHONPATH")])])
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")  # one run at a time: no BLAS threads (less address space)
+        scratch = tempfile.mkdtemp(prefix="runner-", dir=_cache_dir())
+        # -P: the sources come from the zip, not from a scenarios/ folder in the working directory
+        self.proc = subprocess.Popen([sys.executable, "-P", "-m", "scenarios.sweep_runner",
+                                      "--memory", str(memory or 0), "--scratch", scratch],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        self.scratch = scratch
+        self.loaded: set[str] = set()
+        _STATS["runners_started"] += 1
+
+    def request(self, message, timeout: float | None):
+        """Send a request, wait for the reply; TimeoutError (the runner is then killed),
+        BrokenPipeError (it had ended before: nothing was started) or RunnerGone."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        send(self.proc.stdin.fileno(), message)
+        try:
+            return recv(self.proc.stdout.fileno(),
+                        None if timeout is None else time.monotonic() + timeout)
+        except TimeoutError:
+            self.close(kill=True)
+            raise
+        except (EOFError, OSError):
+            raise RunnerGone(self._how_it_ended()) from None
+
+    def _how_it_ended(self) -> str:
+        try:
+            code = self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.close(kill=True)
+            return "it stopped answering and was killed"
+        if code < 0:
+            return f"killed by {signal.Signals(-code).name}"
+        return f"exit code {code}"
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def close(self, kill: bool = False) -> None:
+        if self.proc.poll() is None:
+            if kill:
+                self.proc.kill()
+            else:
+                assert self.proc.stdin is not None
+                self.proc.stdin.close()
+            try:
+                self.proc.wait(timeout=None if kill else 5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for f in (self.proc.stdin, self.proc.stdout):
+            if f is not None and not f.closed:
+                f.close()
+        shutil.rmtree(self.scratch, ignore_errors=True)
 
 
 @atexit.register
-def _cleanup_tmp() -> None:
-    for d in _TMP_DIRS:
+def _shutdown() -> None:
+    for r in list(_RUNNERS.values()):
+        r.close()
+    for d in _DIR:
         shutil.rmtree(d, ignore_errors=True)
 
 
-def _scratch() -> str:
-    """A private folder: inside the Dask worker's own directory (removed with the worker even if
-    the process dies) or, outside a worker, a temporary folder removed at exit."""
-    base = None
-    try:
-        from distributed import get_worker
-        base = get_worker().local_directory
-    except Exception:
-        pass
-    d = tempfile.mkdtemp(prefix="sweep-fmu-", dir=base)
-    _TMP_DIRS.append(d)
-    return d
+def _runner(sources: str, limits: Limits) -> Runner:
+    """This thread's runner for these sources and this memory limit (a new one if it died)."""
+    key = threading.get_ident()
+    r = _RUNNERS.get(key)
+    if r is not None and (not r.alive() or r.sources != sources or r.memory != limits.run_memory):
+        r.close()
+        r = None
+    if r is None:
+        r = _RUNNERS[key] = Runner(sources, limits.run_memory)
+    return r
 
 
 def worker_stats() -> dict:
-    """Per process: FMU instances created, runs done and their summed wall and CPU time (for
-    tests and the benchmark: ``client.run(sweep.worker_stats)``)."""
-    return dict(_STATS, pid=os.getpid(), instances=len(_CACHE))
+    """Per process: FMU loads, runs done and the runner's summed wall and CPU time for them,
+    runner processes started and the live ones (for tests and the benchmark:
+    ``client.run(sweep.worker_stats)``)."""
+    live = [r for r in _RUNNERS.values() if r.alive()]
+    return dict(_STATS, pid=os.getpid(), instances=sum(len(r.loaded) for r in live),
+                runner_pids=[r.proc.pid for r in live])
 
 
-class _Instance:
-    """An extracted, instantiated FMU (harness.Fmu) with its log; ``run`` does one sweep point."""
+def _limit_text(limits: Limits) -> str:
+    return ("no address-space limit" if not limits.run_memory
+            else f"the {size_text(limits.run_memory)} address-space limit")
 
-    def __init__(self, path: str):
-        self.fmu = harness.Fmu(path, unzipdir=_scratch())
-        self.md, self.vars = self.fmu.md, self.fmu.var
-        self.log = harness.Log()
-        # the harness's one process-lived logger routes this instance's messages by its name
-        self.name = f"sweep-{next(_NAMES)}-{self.md.modelName}"
-        self.slave = None
-        self.fresh = False
-        self._instantiate()
 
-    def _instantiate(self):
-        self.slave = self.fmu.new(self.name, self.log)
-        self.fresh = True
-        _STATS["instantiated"] += 1
-
-    def _ready(self):
-        """A just-instantiated or reset instance; a reset that fails gets a new instance."""
-        if self.fresh:
-            self.fresh = False
-            return
+def run_point(payload: Payload, spec: Spec, index: int, point: dict, limits: Limits) -> dict:
+    """One run in this thread's runner; always a row (the limits' and failures' as errors)."""
+    fmu, sources = _payload_files(payload)
+    for attempt in (1, 2):
+        r = _runner(sources, limits)
         try:
-            self.slave.reset()
-        except Exception:
-            try:
-                self.slave.freeInstance()
-            except Exception:
-                pass
-            self._instantiate()
-            self.fresh = False
-
-    def _set(self, values: Iterable[tuple[str, Any]]):
-        self.fmu.set(self.slave, dict(values))
-
-    def _sample(self, spec: Spec, point: Mapping[str, Any]):
-        """Low-level loop: setup, parameters, initialization, doStep to the stop time, getReal."""
-        s = self.slave
-        t0, t1, dt = spec.start_time, spec.stop_time, spec.output_interval
-        n = max(1, math.ceil((t1 - t0) / dt - 1e-9))
-        t = t0 + dt * np.arange(n + 1)
-        t[-1] = t1
-        names = recorded_variables(spec.reductions)
-        by_type: dict[str, list[int]] = {}
-        for i, name in enumerate(names):
-            by_type.setdefault(self.vars[name].type, []).append(i)
-        getters = [(s.getReal if typ == "Real" else s.getBoolean if typ == "Boolean" else s.getInteger,
-                    [self.vars[names[i]].valueReference for i in idx], idx)
-                   for typ, idx in by_type.items()]
-        tol = spec.tolerance
-        if tol is None and self.md.defaultExperiment is not None \
-                and self.md.defaultExperiment.tolerance is not None:
-            tol = float(self.md.defaultExperiment.tolerance)  # fmpy keeps it as the XML string
-        s.setupExperiment(tolerance=tol, startTime=t0, stopTime=t1)
-        self._set(spec.fixed)
-        self._set(point.items())
-        s.enterInitializationMode()
-        s.exitInitializationMode()
-        y = np.empty((n + 1, len(names)))
-
-        def record(k):
-            for get, vrs, idx in getters:
-                y[k, idx] = get(vrs)
-        record(0)
-        deadline = None if spec.timeout is None else time.perf_counter() + spec.timeout
-        for k in range(n):
-            s.doStep(currentCommunicationPoint=t[k], communicationStepSize=t[k + 1] - t[k])
-            record(k + 1)
-            if deadline is not None and time.perf_counter() > deadline:
-                raise TimeoutError(f"run exceeded {spec.timeout:g} s at t = {t[k + 1]:g}")
-        s.terminate()
-        return t, {name: y[:, i] for i, name in enumerate(names)}
-
-    def _sample_simulate_fmu(self, spec: Spec, point: Mapping[str, Any]):
-        """fmpy's own driver on the same (reset) instance."""
-        from fmpy import simulate_fmu
-        names = recorded_variables(spec.reductions)
-        res = simulate_fmu(self.fmu.dir, model_description=self.md, fmu_instance=self.slave,
-                           start_time=spec.start_time, stop_time=spec.stop_time,
-                           output_interval=spec.output_interval, relative_tolerance=spec.tolerance,
-                           start_values={**dict(spec.fixed), **point}, output=names)
-        return res["time"], {name: res[name] for name in names}
-
-    def run(self, spec: Spec, index: int, point: Mapping[str, Any]) -> dict:
-        row: dict[str, Any] = {"run": index, **point}
-        self.log.clear()
-        wall, cpu = time.perf_counter(), time.process_time()
-        try:
-            self._ready()
-            sample = self._sample if spec.engine == "lowlevel" else self._sample_simulate_fmu
-            t, y = sample(spec, point)
-            row.update(reduce_run(t, y, spec.reductions))
-            row.update(status="ok", error="")
-        except Exception as exc:
-            row.update(dict.fromkeys(reduction_columns(spec.reductions), math.nan))
-            msg = str(exc) if type(exc).__name__ == "FMICallException" else f"{type(exc).__name__}: {exc}"
-            fmu_msg = self.log.text(3, sep="; ")  # fmi2Error and worse: the FMU says why
-            row.update(status="error", error=f"{msg.rstrip('.')}: {fmu_msg}" if fmu_msg else msg)
-        row["warnings"] = self.log.text(1, 2, sep="; ")
-        _STATS["runs"] += 1
-        _STATS["run_wall_s"] += time.perf_counter() - wall
-        _STATS["run_cpu_s"] += time.process_time() - cpu
-        return row
+            return _run_point(r, fmu, payload, spec, index, point, limits)
+        except BrokenPipeError:  # the runner had ended between runs: nothing ran, start another
+            r.close(kill=True)
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
 
 
-def _fmu_file(digest: str, path: str, data: bytes | None) -> str:
-    """The FMU on this machine: its path, or a private copy of the shipped bytes."""
-    if data is None:
-        return path
-    f = Path(_scratch()) / Path(path).name
-    f.write_bytes(data)
-    return str(f)
-
-
-def _instance(digest: str, path: str, data: bytes | None) -> _Instance:
-    key = (digest, threading.get_ident())
-    inst = _CACHE.get(key)
-    if inst is None:
-        inst = _CACHE[key] = _Instance(_fmu_file(digest, path, data))
-    return inst
-
-
-def run_batch(digest: str, path: str, data: bytes | None, spec: Spec,
-              batch: Sequence[tuple[int, dict]]) -> list[dict]:
-    """The task: run the points of one batch on this process's cached instance.  Pure: the rows
-    depend only on the arguments, so Dask may rerun it after a worker died."""
+def _run_point(r: Runner, fmu: str, payload: Payload, spec: Spec, index: int, point: dict,
+               limits: Limits) -> dict:
+    load_timeout = max(LOAD_TIMEOUT, limits.run_timeout or 0)
     try:
-        inst = _instance(digest, path, data)
-    except Exception as exc:  # the FMU cannot even be instantiated here: every run is an error row
-        msg = f"cannot instantiate {Path(path).name}: {type(exc).__name__}: {exc}"
-        return [{"run": i, **p, **dict.fromkeys(reduction_columns(spec.reductions), math.nan),
-                 "status": "error", "error": msg, "warnings": ""} for i, p in batch]
-    return [inst.run(spec, i, p) for i, p in batch]
+        if payload.fmu_digest not in r.loaded:
+            kind, msg = r.request(("load", payload.fmu_digest, fmu), load_timeout)
+            if kind != "loaded":
+                return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}: {msg}")
+            r.loaded.add(payload.fmu_digest)
+            _STATS["instantiated"] += 1
+    except TimeoutError:
+        return failed_row(spec.reductions, index, point,
+                          f"cannot instantiate {payload.fmu_name}: no answer within {load_timeout:g} s")
+    except RunnerGone as exc:
+        return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}:"
+                          f" its runner process ended ({exc}) under {_limit_text(limits)}")
+    try:
+        _, row, wall, cpu, exceeded = r.request(("run", payload.fmu_digest, fmu, spec, index, point),
+                                                 limits.run_timeout)
+    except TimeoutError:
+        return failed_row(spec.reductions, index, point,
+                          f"run exceeded the {limits.run_timeout:g} s wall-clock limit (--run-timeout);"
+                          f" its runner process was killed")
+    except RunnerGone as exc:
+        return failed_row(spec.reductions, index, point,
+                          f"the run's runner process ended ({exc}) under {_limit_text(limits)}")
+    if exceeded:  # the runner exits after a refused allocation: wait for it, the next run gets a new one
+        r.close()
+    _STATS["runs"] += 1
+    _STATS["run_wall_s"] += wall
+    _STATS["run_cpu_s"] += cpu
+    return row
+
+
+def run_batch(payload: Payload, spec: Spec, batch: Sequence[tuple[int, dict]],
+              limits: Limits = Limits()) -> list[dict]:
+    """The task: the rows of one batch of (run index, point).  Pure: the rows depend only on the
+    arguments, so Dask may rerun it after a worker died."""
+    return [run_point(payload, spec, i, p, limits) for i, p in batch]
