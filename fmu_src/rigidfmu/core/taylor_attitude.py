@@ -1,0 +1,546 @@
+"""Rigid-body attitude by Taylor series: Euler's equations and q' = q omega / 2, on plain floats.
+
+The body's equations are quadratic,
+
+    J omega' = tau - omega x (J omega),      p' = (1/2) p (0, omega)   (quaternion product),
+
+so the Taylor coefficients of the solution follow from Cauchy products of the coefficients
+already known (automatic differentiation by recurrences; Moore 1966; Jorba & Zou, "A software
+package for the numerical integration of ODEs by means of high-order Taylor methods", Exp.
+Math. 14, 2005): with h_k = J omega_k and c_k = sum_j omega_j x h_{k-j},
+
+    omega_{k+1} = J^-1 (tau_k - c_k) / (k + 1),    p_{k+1} = (1/2) sum_j p_{k-j} (0, omega_j) / (k + 1).
+
+Each step starts from p = 1 (the attitude is q_n p(s)), so the series carries only the rotation
+within the step and q_{n+1} = q_n p(h) / |q_n p(h)| stays a unit quaternion; normalising only
+removes round-off (the truncation error is held far below it). The torques:
+
+- ``tau_ext``: a body torque held constant over the communication step (zero-order hold);
+- the gravity gradient 3 mu / |r|^5 r_b x (J r_b), r_b = R^T r (Hughes 1986, eq. 8.1.11): the
+  body-frame position r_b and velocity v_b follow r_b' = r_b x omega + v_b and
+  v_b' = v_b x omega - mu / |r|^3 r_b (+ R^T F / m), from the orbit's (r, v) at the step's start
+  (an exact Kepler flow or its dense output: the orbit does not depend on the attitude), with
+  mu / |r|^3 and 3 mu / |r|^5 as short series in time from the inertial two-body motion;
+- the heavy top's gravity m g L e3 x (-gamma), gamma = R^T e_z (body frame at the pivot, the
+  disk's center at L e3): gamma' = gamma x omega (Poisson's equation).
+
+Order and step: the coefficients are computed order by order until the last two terms at the
+longest step wanted are below ``eps`` (scaled: omega by its size, p absolutely), up to
+MAX_ORDER; at MAX_ORDER the step is shortened so that they are (Jorba & Zou 2005, sec. 3.2).
+So a 1 ms step of a satellite turning at 2.5 rad/s takes order 4, a 0.5 s step order 20. The
+gravity-gradient coefficients stop earlier: beyond the order where what they could add at the
+step's end is below eps (its torque is ~1e-9 of the body's own dynamics in GEO).
+
+Numpy is not used here: on 3-vectors its per-call cost exceeds the arithmetic.
+"""
+from __future__ import annotations
+
+import math
+
+MAX_ORDER = 20
+# the local error per step relative to the FMU's tolerance: 1e-15 per step at tolerance 1e-10,
+# so 1e5 steps of 1 ms stay within the tolerance even if every error had the same sign
+LOCAL_FRACTION = 1e-5
+EPS_FLOOR = 1e-16
+DEFAULT_MAX_STEPS = 1_000_000
+
+
+class StepBudget(FloatingPointError):
+    """More internal steps than allowed (``t_reached``: where the propagator stopped)."""
+
+    def __init__(self, msg: str, t_reached: float):
+        super().__init__(msg)
+        self.t_reached = t_reached
+
+
+def local_eps(tol: float) -> float:
+    return max(float(tol) * LOCAL_FRACTION, EPS_FLOOR)
+
+
+def _mat(J):
+    return tuple(tuple(float(x) for x in row) for row in J)
+
+
+def _inv3(J):
+    (a, b, c), (d, e, f), (g, h, i) = J
+    A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
+    det = a * A + b * B + c * C
+    if not (det > 0.0 and math.isfinite(det)):
+        raise ValueError(f"inertia with determinant {det!r} cannot be inverted")
+    return ((A / det, -(b * i - c * h) / det, (b * f - c * e) / det),
+            (B / det, (a * i - c * g) / det, -(a * f - c * d) / det),
+            (C / det, -(a * h - b * g) / det, (a * e - b * d) / det))
+
+
+def _next_term(E, h):
+    """Estimated size at step h of the first term left out, from the last three orders' sizes E
+    (at step 1): the newest term times the larger of the last two ratios of neighbouring terms
+    (the coefficients of these analytic solutions fall geometrically at least that fast; the
+    larger ratio guards against one that is small by accident)."""
+    e2, e1, e0 = E[-3], E[-2], E[-1]
+    if e0 == 0.0 and e1 == 0.0:
+        return 0.0
+    r = max(e0 / e1 if e1 > 0.0 else math.inf, e1 / e2 if e2 > 0.0 else math.inf)
+    return e0 * r * h ** len(E)
+
+
+def _step_length(E, H, eps):
+    """The longest step <= H whose estimated first term left out (see _next_term) is <= eps."""
+    e2, e1, e0 = E[-3], E[-2], E[-1]
+    r = max(e0 / e1 if e1 > 0.0 else math.inf, e1 / e2 if e2 > 0.0 else math.inf)
+    e_next = e0 * r
+    if not e_next > 0.0:
+        return H
+    return min(H, (eps / e_next) ** (1.0 / len(E)))
+
+
+def quat_mul4(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def rot_transpose_apply(q, v):
+    """R(q)^T v for a unit quaternion q (scalar first): v in the body frame."""
+    w, x, y, z = q
+    v0, v1, v2 = v
+    return ((1.0 - 2.0 * (y * y + z * z)) * v0 + 2.0 * (x * y + w * z) * v1 + 2.0 * (x * z - w * y) * v2,
+            2.0 * (x * y - w * z) * v0 + (1.0 - 2.0 * (x * x + z * z)) * v1 + 2.0 * (y * z + w * x) * v2,
+            2.0 * (x * z + w * y) * v0 + 2.0 * (y * z - w * x) * v1 + (1.0 - 2.0 * (x * x + y * y)) * v2)
+
+
+def _horner3(series, h):
+    """sum_k c_k h^k for a list of 3-tuples c_k."""
+    x0, x1, x2 = series[-1]
+    for c0, c1, c2 in reversed(series[:-1]):
+        x0 = x0 * h + c0
+        x1 = x1 * h + c1
+        x2 = x2 * h + c2
+    return x0, x1, x2
+
+
+def _horner4(series, h):
+    """sum_k c_k h^k for a list of 4-tuples c_k."""
+    x0, x1, x2, x3 = series[-1]
+    for c0, c1, c2, c3 in reversed(series[:-1]):
+        x0 = x0 * h + c0
+        x1 = x1 * h + c1
+        x2 = x2 * h + c2
+        x3 = x3 * h + c3
+    return x0, x1, x2, x3
+
+
+def two_body_series(r, v, mu, a_ext, degree):
+    """Taylor coefficients (about the step's start) of mu/|r|^3 and 3 mu/|r|^5 along the orbit
+    r'' = -mu r/|r|^3 + a_ext from (r, v): lists g, k of length degree + 1.
+
+    Recurrences: s = r.r, s^alpha by k s0 w_k = sum_{j=1..k} (alpha j - (k - j)) s_j w_{k-j}."""
+    R = [tuple(r), tuple(v)]
+    s0 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    S = [s0]
+    W3 = [s0 ** -1.5]      # s^(-3/2)
+    W5 = [s0 ** -2.5]      # s^(-5/2)
+    ax, ay, az = a_ext
+    for n in range(degree):
+        # acceleration coefficient n needs r up to n and w3 up to n
+        a0 = a1 = a2 = 0.0
+        for w, (x0, x1, x2) in zip(W3, reversed(R[: n + 1])):
+            a0 += w * x0
+            a1 += w * x1
+            a2 += w * x2
+        a0, a1, a2 = -mu * a0, -mu * a1, -mu * a2
+        if n == 0:
+            a0, a1, a2 = a0 + ax, a1 + ay, a2 + az
+        f = 1.0 / ((n + 1) * (n + 2))
+        R.append((a0 * f, a1 * f, a2 * f))
+        # s_{n+1}, then w_{n+1}
+        m = n + 1
+        sm = 0.0
+        for (x0, x1, x2), (y0, y1, y2) in zip(R[: m + 1], reversed(R[: m + 1])):
+            sm += x0 * y0 + x1 * y1 + x2 * y2
+        S.append(sm)
+        for Wl, alpha in ((W3, -1.5), (W5, -2.5)):
+            acc = 0.0
+            for j in range(1, m + 1):
+                acc += (alpha * j - (m - j)) * S[j] * Wl[m - j]
+            Wl.append(acc / (m * s0))
+    return [mu * w for w in W3], [3.0 * mu * w for w in W5]
+
+
+class TaylorAttitude:
+    """Attitude (q, omega) of a rigid body with inertia J under a piecewise-constant body torque,
+    optionally the gravity gradient along an orbit and a heavy top's uniform gravity.
+
+    ``orbit(t) -> (r, v)`` (inertial, plain floats) is needed with ``gravity_gradient``;
+    ``a_ext`` is the non-gravitational acceleration F_ext / m of the orbit (constant per step).
+    ``mgL``: m g L of a top whose center of mass sits at L e3 (body frame at the pivot); 0 for
+    none. ``omega_floor``: the smallest rate that counts as the size of omega (a body at rest).
+    """
+
+    def __init__(self, J, t0, q0, omega0, tol=1e-10, tau=(0.0, 0.0, 0.0), mgL=0.0,
+                 gravity_gradient=False, orbit=None, mu=0.0, omega_floor=1e-3):
+        self.J = _mat(J)
+        self.J_inv = _inv3(self.J)
+        self.t = float(t0)
+        q = [float(x) for x in q0]
+        n = math.sqrt(sum(x * x for x in q))
+        self.q = tuple(x / n for x in q)
+        self.omega = tuple(float(x) for x in omega0)
+        self.tol = float(tol)
+        self.eps = local_eps(tol)
+        self.tau = tuple(float(x) for x in tau)
+        self.mgL = float(mgL)
+        self.gravity_gradient = bool(gravity_gradient)
+        if self.gravity_gradient and orbit is None:
+            raise ValueError("the gravity gradient needs the orbit r(t), v(t)")
+        self.orbit = orbit
+        self.mu = float(mu)
+        self.a_ext = (0.0, 0.0, 0.0)
+        self.omega_floor = float(omega_floor)
+        # |u x J u| <= (I_max - I_min) / 2 for a unit u: bounds the gravity-gradient torque
+        self._dI = _spread(self.J)
+        self.n_steps = 0
+        self.orders = 0            # sum of the orders used (for the benchmark)
+        self.last = None           # (t, q, h, omega series, p series) of the last step
+
+    # --- inputs ---------------------------------------------------------------------------
+    def set_torque(self, tau):
+        self.tau = tuple(float(x) for x in tau)
+
+    def set_acceleration(self, a_ext):
+        self.a_ext = tuple(float(x) for x in a_ext)
+
+    # --- FMU state: plain JSON values --------------------------------------------------------
+    def get_state(self) -> dict:
+        return {"t": self.t, "q": list(self.q), "omega": list(self.omega), "tau": list(self.tau),
+                "a_ext": list(self.a_ext), "n_steps": self.n_steps, "orders": self.orders}
+
+    def set_state(self, s: dict):
+        self.t = float(s["t"])
+        self.q = tuple(float(x) for x in s["q"])
+        self.omega = tuple(float(x) for x in s["omega"])
+        self.tau = tuple(float(x) for x in s["tau"])
+        self.a_ext = tuple(float(x) for x in s["a_ext"])
+        self.n_steps, self.orders = int(s["n_steps"]), int(s["orders"])
+        self.last = None
+
+    # --- stepping ---------------------------------------------------------------------------
+    def advance(self, t_end: float, max_steps: int | None = None):
+        """Steps to exactly t_end (the last one shortened to land on it)."""
+        budget = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+        taken = 0
+        while self.t < t_end:
+            if taken >= budget:
+                raise StepBudget(f"{budget} Taylor steps reached only t = {self.t!r} s of "
+                                 f"t = {t_end!r} s", self.t)
+            H = t_end - self.t
+            h = self.step(H)
+            taken += 1
+            if h >= H * (1.0 - 1e-12):
+                self.t = t_end
+        return taken
+
+    def step(self, H: float) -> float:
+        """One Taylor step of length min(H, what the series allows); returns the length."""
+        w, q, t = self.omega, self.q, self.t
+        if self.mgL != 0.0:
+            W, P, order, h = _series_top(self, w, q, H)
+        elif self.gravity_gradient:
+            r, v = self.orbit(t)
+            W, P, order, h = _series_gravity_gradient(self, w, q, r, v, H)
+        else:
+            W, P, order, h = _series_torque(self, w, q, H)
+        if not h > 0.0 or not math.isfinite(h):
+            raise FloatingPointError(f"Taylor step length {h!r} at t = {t!r} s")
+        om = _horner3(W, h)
+        qn = quat_mul4(q, _horner4(P, h))
+        n = 1.0 / math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
+        self.last = (t, q, h, W, P)
+        self.q = (qn[0] * n, qn[1] * n, qn[2] * n, qn[3] * n)
+        self.omega = om
+        self.t = t + h
+        self.n_steps += 1
+        self.orders += order
+        if not math.isfinite(om[0] + om[1] + om[2]):
+            raise FloatingPointError(f"non-finite angular velocity at t = {self.t!r} s")
+        return h
+
+    def dense(self, t: float):
+        """(q, omega) at t within the last step, from its series (no new step)."""
+        t0, q0, h, W, P = self.last
+        s = t - t0
+        if not -1e-12 * max(1.0, abs(t)) <= s <= h * (1.0 + 1e-12):
+            raise ValueError(f"t = {t!r} is outside the last step [{t0!r}, {t0 + h!r}]")
+        om = _horner3(W, s)
+        qn = quat_mul4(q0, _horner4(P, s))
+        n = 1.0 / math.sqrt(sum(x * x for x in qn))
+        return tuple(x * n for x in qn), tuple(om)
+
+
+def _spread(J) -> float:
+    """A bound on (I_max - I_min) / 2 of a symmetric 3x3: its eigenvalues are m + 2 p cos(phi +
+    2 pi k / 3) with m its mean and p the root mean square of J - m I over 6 (the trigonometric
+    solution of the characteristic cubic), so they spread by at most 2 sqrt(3) p <= 4 p."""
+    (a, b, c), (_, e, f), (_, _, i) = J
+    m = (a + e + i) / 3.0
+    p1 = b * b + c * c + f * f
+    p2 = (a - m) ** 2 + (e - m) ** 2 + (i - m) ** 2 + 2.0 * p1
+    p = math.sqrt(p2 / 6.0)
+    if p == 0.0:
+        return 0.0
+    return 2.0 * p
+
+
+def _scale_w(w, floor):
+    return max(abs(w[0]), abs(w[1]), abs(w[2]), floor)
+
+
+# --- the recurrences (one function per torque model, for speed: locals, no dispatch) --------
+
+def _series_torque(body, w, q, H):
+    """Series of omega and p under a constant body torque; stops at the order the step needs."""
+    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = body.J
+    (K00, K01, K02), (K10, K11, K12), (K20, K21, K22) = body.J_inv
+    t0, t1, t2 = body.tau
+    eps = body.eps
+    ws = _scale_w(w, body.omega_floor)
+    w0, w1, w2 = w
+    W = [(w0, w1, w2)]
+    Hs = [(J00 * w0 + J01 * w1 + J02 * w2, J10 * w0 + J11 * w1 + J12 * w2,
+           J20 * w0 + J21 * w1 + J22 * w2)]
+    P = [(1.0, 0.0, 0.0, 0.0)]
+    Pn = []                  # P without p_0 = 1 (its products are the rates themselves)
+    E = [1.0]                # scaled size of the coefficients of each order (p_0 = 1)
+    for k in range(MAX_ORDER):
+        a0, a1, a2 = W[k]
+        b0, b1, b2 = Hs[0]
+        # the terms j = k: omega_k x h_0 and p_0 (0, omega_k) = (0, omega_k)
+        c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        d0, d1, d2, d3 = 0.0, a0, a1, a2
+        for (a0, a1, a2), (b0, b1, b2), (s0, s1, s2, s3) in zip(W, reversed(Hs), reversed(Pn)):
+            c0 += a1 * b2 - a2 * b1
+            c1 += a2 * b0 - a0 * b2
+            c2 += a0 * b1 - a1 * b0
+            d0 -= s1 * a0 + s2 * a1 + s3 * a2
+            d1 += s0 * a0 + s2 * a2 - s3 * a1
+            d2 += s0 * a1 - s1 * a2 + s3 * a0
+            d3 += s0 * a2 + s1 * a1 - s2 * a0
+        f = 1.0 / (k + 1)
+        if k == 0:
+            c0, c1, c2 = c0 - t0, c1 - t1, c2 - t2
+        e0, e1, e2 = -c0 * f, -c1 * f, -c2 * f
+        n0 = K00 * e0 + K01 * e1 + K02 * e2
+        n1 = K10 * e0 + K11 * e1 + K12 * e2
+        n2 = K20 * e0 + K21 * e1 + K22 * e2
+        W.append((n0, n1, n2))
+        Hs.append((J00 * n0 + J01 * n1 + J02 * n2, J10 * n0 + J11 * n1 + J12 * n2,
+                   J20 * n0 + J21 * n1 + J22 * n2))
+        g = 0.5 * f
+        pk = (d0 * g, d1 * g, d2 * g, d3 * g)
+        P.append(pk)
+        Pn.append(pk)
+        # the size of the new terms at step 1 (scaled), and at the longest step H
+        e_last = max(max(abs(n0), abs(n1), abs(n2)) / ws,
+                     abs(pk[0]), abs(pk[1]), abs(pk[2]), abs(pk[3]))
+        E.append(e_last)
+        if k >= 2 and _next_term(E, H) <= eps:
+            return W, P, k + 1, H
+    return W, P, MAX_ORDER, _step_length(E, H, eps)
+
+
+def _series_top(body, w, q, H):
+    """Series of omega, p and gamma = R^T e_z for the heavy top under gravity and a constant
+    body torque: tau = m g L (gamma_2, -gamma_1, 0) + tau_ext."""
+    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = body.J
+    (K00, K01, K02), (K10, K11, K12), (K20, K21, K22) = body.J_inv
+    t0, t1, t2 = body.tau
+    mgL = body.mgL
+    eps = body.eps
+    ws = _scale_w(w, body.omega_floor)
+    w0, w1, w2 = w
+    W = [(w0, w1, w2)]
+    Hs = [(J00 * w0 + J01 * w1 + J02 * w2, J10 * w0 + J11 * w1 + J12 * w2,
+           J20 * w0 + J21 * w1 + J22 * w2)]
+    qw, qx, qy, qz = q
+    G = [(2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))]
+    P = [(1.0, 0.0, 0.0, 0.0)]
+    Pn = []
+    E = [1.0]                # scaled size of the coefficients of each order (p_0 = 1)
+    for k in range(MAX_ORDER):
+        a0, a1, a2 = W[k]
+        b0, b1, b2 = Hs[0]
+        g0, g1, g2 = G[0]
+        c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        # gamma' = gamma x omega: the term j = k (gamma_0 x omega_k)
+        y0, y1, y2 = g1 * a2 - g2 * a1, g2 * a0 - g0 * a2, g0 * a1 - g1 * a0
+        d0, d1, d2, d3 = 0.0, a0, a1, a2
+        for (a0, a1, a2), (b0, b1, b2), (g0, g1, g2), (s0, s1, s2, s3) in zip(
+                W, reversed(Hs), reversed(G), reversed(Pn)):
+            c0 += a1 * b2 - a2 * b1
+            c1 += a2 * b0 - a0 * b2
+            c2 += a0 * b1 - a1 * b0
+            y0 += g1 * a2 - g2 * a1
+            y1 += g2 * a0 - g0 * a2
+            y2 += g0 * a1 - g1 * a0
+            d0 -= s1 * a0 + s2 * a1 + s3 * a2
+            d1 += s0 * a0 + s2 * a2 - s3 * a1
+            d2 += s0 * a1 - s1 * a2 + s3 * a0
+            d3 += s0 * a2 + s1 * a1 - s2 * a0
+        f = 1.0 / (k + 1)
+        gk0, gk1, _ = G[k]
+        # tau_k - c_k with tau_k = mgL (gamma_2, -gamma_1, 0)_k (+ tau_ext at k = 0)
+        e0, e1, e2 = (mgL * gk1 - c0) * f, (-mgL * gk0 - c1) * f, -c2 * f
+        if k == 0:
+            e0, e1, e2 = e0 + t0, e1 + t1, e2 + t2
+        n0 = K00 * e0 + K01 * e1 + K02 * e2
+        n1 = K10 * e0 + K11 * e1 + K12 * e2
+        n2 = K20 * e0 + K21 * e1 + K22 * e2
+        W.append((n0, n1, n2))
+        Hs.append((J00 * n0 + J01 * n1 + J02 * n2, J10 * n0 + J11 * n1 + J12 * n2,
+                   J20 * n0 + J21 * n1 + J22 * n2))
+        G.append((y0 * f, y1 * f, y2 * f))
+        g = 0.5 * f
+        pk = (d0 * g, d1 * g, d2 * g, d3 * g)
+        P.append(pk)
+        Pn.append(pk)
+        e_last = max(max(abs(n0), abs(n1), abs(n2)) / ws,
+                     abs(pk[0]), abs(pk[1]), abs(pk[2]), abs(pk[3]))
+        E.append(e_last)
+        if k >= 2 and _next_term(E, H) <= eps:
+            return W, P, k + 1, H
+    return W, P, MAX_ORDER, _step_length(E, H, eps)
+
+
+GG_SERIES_DEGREE = 4     # mu/|r|^3 and 3 mu/|r|^5 along the step: (n h)^5 ~ 1e-15 in LEO at 1 s
+
+
+def _gg_orders(body, w, r, v, H, ws):
+    """How many gravity-gradient torque coefficients matter for a step of at most H: the
+    smallest m with |J^-1| tau_max H (Om H)^(m+1) / (m+2)! <= eps |omega|, where tau_max =
+    3 mu (I_max - I_min) / (2 |r|^3) and Om = 2.5 (|omega| + orbit rate) bounds how fast the
+    torque turns (it is quadratic in r_b, which turns at |omega| + the orbit's rate)."""
+    rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    rn = math.sqrt(rn2)
+    hx = r[1] * v[2] - r[2] * v[1]
+    hy = r[2] * v[0] - r[0] * v[2]
+    hz = r[0] * v[1] - r[1] * v[0]
+    n = math.sqrt(hx * hx + hy * hy + hz * hz) / rn2
+    wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    K = body.J_inv
+    k_norm = max(abs(K[i][0]) + abs(K[i][1]) + abs(K[i][2]) for i in range(3))
+    bound = k_norm * 3.0 * body.mu * body._dI / (rn2 * rn) * H
+    x = 2.5 * (wn + n) * H
+    target = body.eps * ws * 1e-2
+    term = bound
+    for m in range(MAX_ORDER + 1):
+        term *= x / (m + 2)
+        if term <= target:
+            return m
+    return MAX_ORDER
+
+
+def _series_gravity_gradient(body, w, q, r, v, H):
+    """Series of omega and p under a constant body torque plus the gravity gradient, with the
+    body-frame orbit r_b, v_b integrated along (see the module docstring)."""
+    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = body.J
+    (K00, K01, K02), (K10, K11, K12), (K20, K21, K22) = body.J_inv
+    t0, t1, t2 = body.tau
+    eps = body.eps
+    ws = _scale_w(w, body.omega_floor)
+    mu = body.mu
+    ax, ay, az = body.a_ext
+    g_s, k_s = two_body_series(r, v, mu, body.a_ext, GG_SERIES_DEGREE)
+    m_gg = _gg_orders(body, w, r, v, H, ws)
+    w0, w1, w2 = w
+    W = [(w0, w1, w2)]
+    Hs = [(J00 * w0 + J01 * w1 + J02 * w2, J10 * w0 + J11 * w1 + J12 * w2,
+           J20 * w0 + J21 * w1 + J22 * w2)]
+    RB = [rot_transpose_apply(q, r)]
+    VB = [rot_transpose_apply(q, v)]
+    FB = [rot_transpose_apply(q, body.a_ext)] if (ax or ay or az) else None
+    x0, x1, x2 = RB[0]
+    JRB = [(J00 * x0 + J01 * x1 + J02 * x2, J10 * x0 + J11 * x1 + J12 * x2,
+            J20 * x0 + J21 * x1 + J22 * x2)]
+    C = []                   # c_k = sum_j r_b,j x (J r_b)_{k-j}
+    P = [(1.0, 0.0, 0.0, 0.0)]
+    Pn = []
+    E = [1.0]                # scaled size of the coefficients of each order (p_0 = 1)
+    for k in range(MAX_ORDER):
+        if k <= m_gg:
+            # gravity-gradient torque coefficient k: 3 mu/|r|^5 (series) times r_b x J r_b
+            c0 = c1 = c2 = 0.0
+            for (a0, a1, a2), (b0, b1, b2) in zip(RB, reversed(JRB)):
+                c0 += a1 * b2 - a2 * b1
+                c1 += a2 * b0 - a0 * b2
+                c2 += a0 * b1 - a1 * b0
+            C.append((c0, c1, c2))
+            tg0 = tg1 = tg2 = 0.0
+            for kj, (c0, c1, c2) in zip(k_s, reversed(C)):
+                tg0 += kj * c0
+                tg1 += kj * c1
+                tg2 += kj * c2
+        else:
+            tg0 = tg1 = tg2 = 0.0
+        a0, a1, a2 = W[k]
+        b0, b1, b2 = Hs[0]
+        c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        d0, d1, d2, d3 = 0.0, a0, a1, a2
+        for (a0, a1, a2), (b0, b1, b2), (s0, s1, s2, s3) in zip(W, reversed(Hs), reversed(Pn)):
+            c0 += a1 * b2 - a2 * b1
+            c1 += a2 * b0 - a0 * b2
+            c2 += a0 * b1 - a1 * b0
+            d0 -= s1 * a0 + s2 * a1 + s3 * a2
+            d1 += s0 * a0 + s2 * a2 - s3 * a1
+            d2 += s0 * a1 - s1 * a2 + s3 * a0
+            d3 += s0 * a2 + s1 * a1 - s2 * a0
+        f = 1.0 / (k + 1)
+        e0, e1, e2 = (tg0 - c0) * f, (tg1 - c1) * f, (tg2 - c2) * f
+        if k == 0:
+            e0, e1, e2 = e0 + t0 * f, e1 + t1 * f, e2 + t2 * f
+        n0 = K00 * e0 + K01 * e1 + K02 * e2
+        n1 = K10 * e0 + K11 * e1 + K12 * e2
+        n2 = K20 * e0 + K21 * e1 + K22 * e2
+        W.append((n0, n1, n2))
+        Hs.append((J00 * n0 + J01 * n1 + J02 * n2, J10 * n0 + J11 * n1 + J12 * n2,
+                   J20 * n0 + J21 * n1 + J22 * n2))
+        g = 0.5 * f
+        pk = (d0 * g, d1 * g, d2 * g, d3 * g)
+        P.append(pk)
+        Pn.append(pk)
+        if k < m_gg:
+            # the body-frame orbit, coefficient k + 1 (it needs omega up to k):
+            # r_b' = r_b x omega + v_b,  v_b' = v_b x omega - (mu/|r|^3) r_b (+ R^T a_ext)
+            u0, u1, u2 = VB[k]
+            z0 = z1 = z2 = 0.0
+            for (a0, a1, a2), (b0, b1, b2), (s0, s1, s2) in zip(RB, reversed(W[: k + 1]), VB):
+                u0 += a1 * b2 - a2 * b1
+                u1 += a2 * b0 - a0 * b2
+                u2 += a0 * b1 - a1 * b0
+                z0 += s1 * b2 - s2 * b1
+                z1 += s2 * b0 - s0 * b2
+                z2 += s0 * b1 - s1 * b0
+            for gj, (a0, a1, a2) in zip(g_s, reversed(RB)):
+                z0 -= gj * a0
+                z1 -= gj * a1
+                z2 -= gj * a2
+            if FB is not None:
+                s0, s1, s2 = FB[k]
+                z0, z1, z2 = z0 + s0, z1 + s1, z2 + s2
+                y0 = y1 = y2 = 0.0
+                for (a0, a1, a2), (b0, b1, b2) in zip(FB, reversed(W[: k + 1])):
+                    y0 += a1 * b2 - a2 * b1
+                    y1 += a2 * b0 - a0 * b2
+                    y2 += a0 * b1 - a1 * b0
+                FB.append((y0 * f, y1 * f, y2 * f))
+            RB.append((u0 * f, u1 * f, u2 * f))
+            VB.append((z0 * f, z1 * f, z2 * f))
+            x0, x1, x2 = RB[-1]
+            JRB.append((J00 * x0 + J01 * x1 + J02 * x2, J10 * x0 + J11 * x1 + J12 * x2,
+                        J20 * x0 + J21 * x1 + J22 * x2))
+        e_last = max(max(abs(n0), abs(n1), abs(n2)) / ws,
+                     abs(pk[0]), abs(pk[1]), abs(pk[2]), abs(pk[3]))
+        E.append(e_last)
+        if k >= 2 and _next_term(E, H) <= eps:
+            return W, P, k + 1, H
+    return W, P, MAX_ORDER, _step_length(E, H, eps)

@@ -1,0 +1,338 @@
+"""The FMUs through fmpy next to Basilisk and MuJoCo, and the per-step cost of co-simulation.
+
+    .venv/bin/python scenarios/peer_table.py [--quick] [--only peers cosim] [--out results/peers.json]
+
+Two tables, measured side by side in one run (the machine is shared: ratios, not single figures):
+
+1. Issue 17: every case of ``peers.SATELLITE_CASES`` / ``peers.SPINNER_CASES`` run as a user
+   runs it (``fmpy.simulate_fmu`` through scenarios/runner.py, outputs every case.out_dt, wall
+   time median of 3) and in the peer (Basilisk or MuJoCo) at a ladder of fixed steps, from
+   coarse to fine, until the peer is as accurate as the FMU; errors in the same measures against
+   the same reference (peers.satellite_errors / spinner_errors). The ratio is the peer's wall
+   time at its cheapest step that reaches the FMU's accuracy over the FMU's, or at its most
+   accurate step when none does (said so in the row).
+2. Issue 15: doStep + getReal of all outputs at 1 ms (and 10 ms, 0.1 s) through fmpy's
+   FMU2Slave, with the inputs set every step as a controller does, against a trivial pythonfmu
+   FMU with as many Real outputs and as many inputs set every step the same way.
+
+A peer that is not installed is skipped with a note (pip install -e .[peers]).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract
+
+import peers
+from benchmark import real_outputs as real_outputs_of
+from runner import instantiate, mat, simulate, vec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# the peers' steps, coarse to fine (each divides the output interval)
+BASILISK_DTS = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
+MUJOCO_DTS = (0.01, 0.005, 0.002, 0.001, 5e-4, 2.5e-4, 1e-4)
+
+
+def fmu_run(fmu, case, repeats: int, horizon: float) -> peers.Run:
+    start = case.start_values()
+
+    def go():
+        return simulate(fmu, horizon, case.out_dt, start=start, outputs=["R[1,1]", "R[1,2]", "R[1,3]",
+                        "R[2,1]", "R[2,2]", "R[2,3]", "R[3,1]", "R[3,2]", "R[3,3]", "omega[1]",
+                        "omega[2]", "omega[3]"] + (["r[1]", "r[2]", "r[3]"]
+                                                   if isinstance(case, peers.SatelliteCase) else []))
+    res, wall, walls = peers.timed(go, repeats)
+    r = vec(res, "r") if isinstance(case, peers.SatelliteCase) else None
+    return peers.Run("FMU (fmpy simulate_fmu)", res["time"], mat(res, "R"), vec(res, "omega"), r,
+                     wall, walls, dict(out_dt=case.out_dt, start_values=start))
+
+
+def _primary(case, errors: dict) -> float:
+    """The error that decides 'equal accuracy': the attitude angle; for a torque-free top the
+    energy drift (what a user of a top watches, and where the exact flow is exact)."""
+    if isinstance(case, peers.SpinnerCase) and "energy_drift" in errors:
+        return max(errors["energy_drift"], 0.0)
+    return errors["attitude_rad"]
+
+
+def peer_ladder(case, fmu_primary: float, repeats: int, horizon: float, ref) -> dict:
+    """The peer at each step of its ladder until it is as accurate as the FMU."""
+    satellite = isinstance(case, peers.SatelliteCase)
+    rows = []
+    chosen = None
+    for dt in (BASILISK_DTS if satellite else MUJOCO_DTS):
+        if satellite:
+            run = peers.basilisk_satellite(case, dt, repeats=1, horizon=horizon)
+            err = peers.satellite_errors(run, ref)
+        else:
+            c = case if horizon == case.horizon else _shorter(case, horizon)
+            run = peers.mujoco_spinner(c, dt, repeats=1)
+            err = peers.spinner_errors(run, ref, c)
+        row = dict(run.settings, wall_s=run.wall_s, **err)
+        rows.append(row)
+        print(f"      {run.label:28} {run.wall_s:9.3f} s  " +
+              "  ".join(f"{k} {v:.2e}" for k, v in err.items()), flush=True)
+        if _primary(case, err) <= fmu_primary:
+            chosen = len(rows) - 1
+            break
+        if len(rows) >= 3 and _primary(case, err) >= 0.5 * _primary(case, rows[-2]) \
+                and _primary(case, rows[-2]) >= 0.5 * _primary(case, rows[-3]):
+            break                  # round-off: finer steps no longer help
+    reached = chosen is not None
+    if not reached:
+        chosen = int(np.argmin([_primary(case, r) for r in rows]))
+    # the chosen step again, for its median wall time
+    dt = rows[chosen]["dt"]
+    if repeats > 1:
+        if satellite:
+            run = peers.basilisk_satellite(case, dt, repeats=repeats, horizon=horizon)
+        else:
+            run = peers.mujoco_spinner(case if horizon == case.horizon else _shorter(case, horizon),
+                                       dt, repeats=repeats)
+        rows[chosen]["wall_s"], rows[chosen]["walls"] = run.wall_s, run.walls
+    return dict(ladder=rows, chosen=rows[chosen], reaches_fmu_accuracy=reached)
+
+
+def _shorter(case, horizon):
+    from dataclasses import replace
+    return replace(case, horizon=horizon)
+
+
+def table_peers(repeats: int, quick: bool) -> list:
+    have = peers.available()
+    out = []
+    with tempfile.TemporaryDirectory(prefix="peers_") as tmp:
+        fmus = build_fmus(Path(tmp))
+        for case in peers.SATELLITE_CASES + peers.SPINNER_CASES:
+            satellite = isinstance(case, peers.SatelliteCase)
+            horizon = case.horizon / (10 if quick else 1)
+            print(f"  {case.name} ({horizon:g} s, outputs every {case.out_dt:g} s)", flush=True)
+            fmu = fmus["Satellite" if satellite else "Spinner"]
+            run = fmu_run(fmu, case, repeats, horizon)
+            c = case if horizon == case.horizon else _shorter(case, horizon)
+            t_ref = np.array([0.0, horizon]) if satellite else run.t
+            ref = (peers.satellite_reference(c, t_ref) if satellite
+                   else peers.spinner_reference(c, t_ref))
+            err = peers.satellite_errors(run, ref) if satellite else peers.spinner_errors(run, ref, c)
+            print(f"      {'FMU':28} {run.wall_s:9.3f} s  " +
+                  "  ".join(f"{k} {v:.2e}" for k, v in err.items()), flush=True)
+            row = dict(case=case.name, horizon_s=horizon, out_dt=case.out_dt,
+                       reference=ref.settings["reference"], fmu=dict(wall_s=run.wall_s, walls=run.walls, **err))
+            peer = "basilisk" if satellite else "mujoco"
+            if not have[peer]:
+                row["peer"] = dict(skipped=f"{peer} is not installed (pip install -e .[peers])")
+            else:
+                row["peer"] = peer_ladder(case, _primary(case, err), repeats, horizon, ref)
+                row["ratio"] = row["peer"]["chosen"]["wall_s"] / run.wall_s
+            out.append(row)
+    return out
+
+
+# --- issue 15: the per-step cost with inputs set every step ------------------------------------
+
+TRIVIAL = '''
+from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
+
+
+class TrivialIn{n}(Fmi2Slave):
+    """Publishes {n} Real outputs and takes 3 Real inputs: the cost floor of a pythonfmu FMU
+    that a controller drives."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for i in range({n}):
+            setattr(self, f"y{{i}}", float(i))
+            self.register_variable(Real(f"y{{i}}", causality=Fmi2Causality.output))
+        for i in range(3):
+            setattr(self, f"u{{i}}", 0.0)
+            self.register_variable(Real(f"u{{i}}", causality=Fmi2Causality.input,
+                                        variability=Fmi2Variability.continuous))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def build_fmus(dest: Path) -> dict:
+    """Our FMUs from the current sources, and trivial FMUs with 3 inputs and as many Real outputs."""
+    subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--dest", str(dest)],
+                   check=True, stdout=subprocess.DEVNULL)
+    counts = sorted({len(real_outputs_of(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
+    script = textwrap.dedent(f"""
+        import sys
+        from pathlib import Path
+        sys.path.insert(0, {str(ROOT / 'fmu_src' / 'native')!r})
+        from build_native import compile_wrapper, install_into_fmu
+        from pythonfmu.builder import FmuBuilder
+        dest = Path({str(dest)!r})
+        so = compile_wrapper(dest / "native")
+        for n in {counts!r}:
+            src = dest / f"trivialin{{n}}.py"
+            src.write_text({TRIVIAL!r}.format(n=n))
+            fmu = FmuBuilder.build_FMU(src, dest=dest, needsExecutionTool=False)
+            install_into_fmu(Path(fmu), f"TrivialIn{{n}}", so)
+    """)
+    subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
+    fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
+    fmus.update({f"TrivialIn{n}": dest / f"TrivialIn{n}.fmu" for n in counts})
+    return fmus
+
+
+# (label, FMU, start values, feedback(outputs by name) -> {input: value} or None)
+K_DAMP = 0.005
+
+
+def _detumble(y):
+    return {"tau_ext[1]": -K_DAMP * y["omega[1]"], "tau_ext[2]": -K_DAMP * y["omega[2]"],
+            "tau_ext[3]": -K_DAMP * y["omega[3]"]}
+
+
+def _drag(y):
+    v = math.sqrt(y["v[1]"] ** 2 + y["v[2]"] ** 2 + y["v[3]"] ** 2)
+    return {f"F_ext[{i}]": -1e-3 * y[f"v[{i}]"] / v for i in (1, 2, 3)}
+
+
+def _spin_motor(y):
+    return {"tau_ext[1]": 0.0, "tau_ext[2]": 0.0, "tau_ext[3]": 0.05 * (6 * math.pi - y["omega[3]"])}
+
+
+COSIM_CASES = (
+    ("Satellite, plain cube, inputs untouched", "Satellite", {}, None),
+    ("Satellite m0 = 0.1, tau_ext = -K omega every step", "Satellite", {"m0": 0.1}, _detumble),
+    ("Satellite m0 = 0.1, gravity gradient", "Satellite", {"m0": 0.1, "gravity_gradient": True}, None),
+    ("Satellite m0 = 0.1, gravity gradient + tau_ext fed back", "Satellite",
+     {"m0": 0.1, "gravity_gradient": True}, _detumble),
+    ("Satellite m0 = 0.1, F_ext (drag-like) every step", "Satellite", {"m0": 0.1}, _drag),
+    ("Spinner, spin motor tau_ext every step", "Spinner", {"omega0": 4 * math.pi}, _spin_motor),
+    ("Spinner, torque-free, inputs untouched", "Spinner", {}, None),
+)
+
+
+def step_cost(fmu, n_steps: int, dt: float, start: dict, feedback, trivial_inputs: bool) -> float:
+    """µs per (setReal of the inputs +) doStep + getReal(all Real outputs), FMU2Slave."""
+    md, vrs = real_outputs_of(fmu)
+    by_name = {v.name: v.valueReference for v in md.modelVariables}
+    names = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    inst = instantiate(extract(str(fmu)), md)
+    inst.setupExperiment(startTime=0.0)
+    inst.enterInitializationMode()
+    for name, value in start.items():
+        if isinstance(value, bool):
+            inst.setBoolean([by_name[name]], [value])
+        else:
+            inst.setReal([by_name[name]], [float(value)])
+    inst.exitInitializationMode()
+    if trivial_inputs:                 # the trivial FMU: three inputs set every step
+        in_vrs = [by_name[f"u{i}"] for i in range(3)]
+
+        def set_inputs(y):
+            inst.setReal(in_vrs, [y[0], y[1], y[2]])
+    elif feedback is not None:
+        probe = feedback(dict(zip(names, inst.getReal(vrs))))
+        in_vrs = [by_name[n] for n in probe]
+
+        def set_inputs(y):
+            inst.setReal(in_vrs, list(feedback(dict(zip(names, y))).values()))
+    else:
+        set_inputs = None
+    t, y = 0.0, inst.getReal(vrs)
+    for _ in range(100):
+        if set_inputs is not None:
+            set_inputs(y)
+        inst.doStep(t, dt)
+        t += dt
+        y = inst.getReal(vrs)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        if set_inputs is not None:
+            set_inputs(y)
+        inst.doStep(t, dt)
+        t += dt
+        y = inst.getReal(vrs)
+    elapsed = time.perf_counter() - t0
+    inst.terminate()
+    inst.freeInstance()
+    return elapsed / n_steps * 1e6
+
+
+def table_cosim(repeats: int, quick: bool, dts=(1e-3, 1e-2, 0.1)) -> list:
+    out = []
+    with tempfile.TemporaryDirectory(prefix="cosim_") as tmp:
+        fmus = build_fmus(Path(tmp))
+        for dt in dts:
+            n_steps = max(200, int((2000 if quick else 10000) * min(1.0, 1e-3 / dt) ** 0.5))
+            for label, name, start, feedback in COSIM_CASES:
+                trivial = f"TrivialIn{len(real_outputs_of(fmus[name])[1])}"
+                ours, floor = [], []
+                for _ in range(repeats):              # interleaved
+                    ours.append(step_cost(fmus[name], n_steps, dt, start, feedback, False))
+                    floor.append(step_cost(fmus[trivial], n_steps, dt, {}, None, feedback is not None))
+                m, tr = statistics.median(ours), statistics.median(floor)
+                print(f"  {dt:6g} s  {label:58} {m:9.1f} us  trivial {tr:6.1f} us  {m / tr:6.1f}x",
+                      flush=True)
+                out.append(dict(case=label, dt=dt, us_per_step=m, trivial_us_per_step=tr,
+                                ratio=m / tr, samples=ours, trivial_samples=floor, steps=n_steps))
+    return out
+
+
+def print_tables(results: dict):
+    if "peers" in results:
+        print("\n| case | FMU wall | FMU error | peer setting | peer wall | peer error | FMU ahead |")
+        print("|---|---|---|---|---|---|---|")
+        for row in results["peers"]:
+            f = row["fmu"]
+            fe = ", ".join(f"{k} {v:.1e}" for k, v in f.items() if k not in ("wall_s", "walls"))
+            p = row["peer"]
+            if "skipped" in p:
+                print(f"| {row['case']} | {f['wall_s']:.3f} s | {fe} | {p['skipped']} | | | |")
+                continue
+            c = p["chosen"]
+            pe = ", ".join(f"{k} {v:.1e}" for k, v in c.items()
+                           if k not in ("peer", "integrator", "dt", "wall_s", "walls"))
+            note = "" if p["reaches_fmu_accuracy"] else " (its best; never as accurate)"
+            print(f"| {row['case']} | {f['wall_s']:.3f} s | {fe} | {c['peer']} {c['integrator']} "
+                  f"dt {c['dt']:g}{note} | {c['wall_s']:.3f} s | {pe} | {row['ratio']:.2f}x |")
+    if "cosim" in results:
+        print("\n| case | step | per step | trivial FMU | ratio |")
+        print("|---|---|---|---|---|")
+        for row in results["cosim"]:
+            print(f"| {row['case']} | {row['dt']:g} s | {row['us_per_step']:.0f} µs | "
+                  f"{row['trivial_us_per_step']:.0f} µs | {row['ratio']:.1f}x |")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="horizons / 10, fewer repeats and steps")
+    parser.add_argument("--only", nargs="*", default=["peers", "cosim"], help="peers cosim")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "peers.json")
+    args = parser.parse_args(argv)
+    repeats = 1 if args.quick else 3
+    results = dict(available=peers.available(), date=time.strftime("%Y-%m-%d %H:%M"),
+                   python=sys.version.split()[0])
+    print("peers installed:", results["available"])
+    if "peers" in args.only:
+        print("issue 17: the FMUs next to the peers", flush=True)
+        results["peers"] = table_peers(repeats, args.quick)
+    if "cosim" in args.only:
+        print("issue 15: per-step cost with inputs set every step", flush=True)
+        results["cosim"] = table_cosim(repeats, args.quick)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1, default=float))
+    print_tables(results)
+    print(f"\nwritten: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
