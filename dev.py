@@ -7,12 +7,14 @@
     python3 dev.py bench   the speed and accuracy benchmark (results/benchmark.json)
 
 Each command creates the virtual environment ``.venv`` on first use and
-installs the project into it (again whenever pyproject.toml changes).
+installs the project into it (again whenever pyproject.toml changes); ``bench``
+also installs the optional peers (Basilisk, MuJoCo: the ``peers`` extra).
 Arguments after the command are passed on (to pytest, or to the scenarios).
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -25,17 +27,30 @@ PYTHON = VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 STAMP = VENV / ".installed-pyproject"
 
 
-def ensure_venv() -> None:
+def ensure_venv(extras=("test", "bench")) -> None:
+    """The venv with the project and the given extras, reinstalled when pyproject.toml changed
+    or an extra is missing (the stamp records what was installed)."""
     wanted = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
-    if PYTHON.exists() and STAMP.exists() and STAMP.read_text() == wanted:
+    have = set()
+    if PYTHON.exists() and STAMP.exists():
+        text = STAMP.read_text()
+        try:
+            stamp = json.loads(text)
+        except ValueError:
+            stamp = {"hash": text, "extras": ["test", "bench"]}   # a stamp of the older format
+        if stamp.get("hash") == wanted:
+            have = set(stamp.get("extras", ()))
+    if set(extras) <= have:
         return
+    extras = sorted(set(extras) | have)
     if not PYTHON.exists():
         print(f"creating the virtual environment {VENV}", flush=True)
         venv.EnvBuilder(with_pip=True).create(VENV)
-    print("installing the project and its dependencies into .venv", flush=True)
+    print(f"installing the project and its extras {', '.join(extras)} into .venv", flush=True)
     subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
-    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test,bench]"], check=True)
-    STAMP.write_text(wanted)
+    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[{','.join(extras)}]"],
+                   check=True)
+    STAMP.write_text(json.dumps({"hash": wanted, "extras": extras}))
 
 
 def main(argv: list[str]) -> int:
@@ -48,7 +63,8 @@ def main(argv: list[str]) -> int:
     if not argv or argv[0] not in commands:
         print(__doc__)
         return 2
-    ensure_venv()
+    # the benchmark measures the peers (Basilisk, MuJoCo) too; the tests and CI do not need them
+    ensure_venv(("test", "bench", "peers") if argv[0] == "bench" else ("test", "bench"))
     return subprocess.run([str(PYTHON), *commands[argv[0]], *argv[1:]], cwd=ROOT).returncode
 
 

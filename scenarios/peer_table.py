@@ -109,7 +109,7 @@ def _shorter(case, horizon):
     return replace(case, horizon=horizon)
 
 
-def table_peers(repeats: int, quick: bool) -> list:
+def table_peers(repeats: int, quick: bool, satellite_horizon: float | None = None) -> list:
     have = peers.available()
     out = []
     with tempfile.TemporaryDirectory(prefix="peers_") as tmp:
@@ -117,6 +117,8 @@ def table_peers(repeats: int, quick: bool) -> list:
         for case in peers.SATELLITE_CASES + peers.SPINNER_CASES:
             satellite = isinstance(case, peers.SatelliteCase)
             horizon = case.horizon / (10 if quick else 1)
+            if satellite and satellite_horizon is not None:
+                horizon = satellite_horizon
             print(f"  {case.name} ({horizon:g} s, outputs every {case.out_dt:g} s)", flush=True)
             fmu = fmus["Satellite" if satellite else "Spinner"]
             run = fmu_run(fmu, case, repeats, horizon)
@@ -316,14 +318,17 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="horizons / 10, fewer repeats and steps")
     parser.add_argument("--only", nargs="*", default=["peers", "cosim"], help="peers cosim")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "peers.json")
+    parser.add_argument("--satellite-horizon", type=float, default=None,
+                        help="simulated time of the satellite cases (default: the case's, 5000 s)")
+    parser.add_argument("--repeats", type=int, default=None, help="wall-time repeats (median)")
     args = parser.parse_args(argv)
-    repeats = 1 if args.quick else 3
+    repeats = args.repeats or (1 if args.quick else 3)
     results = dict(available=peers.available(), date=time.strftime("%Y-%m-%d %H:%M"),
                    python=sys.version.split()[0])
     print("peers installed:", results["available"])
     if "peers" in args.only:
         print("issue 17: the FMUs next to the peers", flush=True)
-        results["peers"] = table_peers(repeats, args.quick)
+        results["peers"] = table_peers(repeats, args.quick, args.satellite_horizon)
     if "cosim" in args.only:
         print("issue 15: per-step cost with inputs set every step", flush=True)
         results["cosim"] = table_cosim(repeats, args.quick)

@@ -24,10 +24,10 @@ removes round-off (the truncation error is held far below it). The torques:
 - the heavy top's gravity m g L e3 x (-gamma), gamma = R^T e_z (body frame at the pivot, the
   disk's center at L e3): gamma' = gamma x omega (Poisson's equation).
 
-Order and step: the coefficients are computed order by order until the last two terms at the
-longest step wanted are below ``eps`` (scaled: omega by its size, p absolutely), up to
-MAX_ORDER; at MAX_ORDER the step is shortened so that they are (Jorba & Zou 2005, sec. 3.2).
-So a 1 ms step of a satellite turning at 2.5 rad/s takes order 4, a 0.5 s step order 20. The
+Order and step (core.taylor_control): orders are added until the estimated first term left
+out at the longest step wanted is below ``eps`` (omega scaled by its size, p absolutely), up to
+MAX_ORDER; at MAX_ORDER the step is shortened until it is. So a 1 ms step of a satellite
+turning at 2.6 rad/s takes order 4, a 10 ms step order 6, a 0.5 s step order ~18. The
 gravity-gradient coefficients stop earlier: beyond the order where what they could add at the
 step's end is below eps (its torque is ~1e-9 of the body's own dynamics in GEO).
 
@@ -37,24 +37,10 @@ from __future__ import annotations
 
 import math
 
+from .orbit_step import two_body_coefficients
+from .taylor_control import DEFAULT_MAX_STEPS, StepBudget, next_term, step_length, local_eps
+
 MAX_ORDER = 20
-# the local error per step relative to the FMU's tolerance: 1e-15 per step at tolerance 1e-10,
-# so 1e5 steps of 1 ms stay within the tolerance even if every error had the same sign
-LOCAL_FRACTION = 1e-5
-EPS_FLOOR = 1e-16
-DEFAULT_MAX_STEPS = 1_000_000
-
-
-class StepBudget(FloatingPointError):
-    """More internal steps than allowed (``t_reached``: where the propagator stopped)."""
-
-    def __init__(self, msg: str, t_reached: float):
-        super().__init__(msg)
-        self.t_reached = t_reached
-
-
-def local_eps(tol: float) -> float:
-    return max(float(tol) * LOCAL_FRACTION, EPS_FLOOR)
 
 
 def _mat(J):
@@ -70,28 +56,6 @@ def _inv3(J):
     return ((A / det, -(b * i - c * h) / det, (b * f - c * e) / det),
             (B / det, (a * i - c * g) / det, -(a * f - c * d) / det),
             (C / det, -(a * h - b * g) / det, (a * e - b * d) / det))
-
-
-def _next_term(E, h):
-    """Estimated size at step h of the first term left out, from the last three orders' sizes E
-    (at step 1): the newest term times the larger of the last two ratios of neighbouring terms
-    (the coefficients of these analytic solutions fall geometrically at least that fast; the
-    larger ratio guards against one that is small by accident)."""
-    e2, e1, e0 = E[-3], E[-2], E[-1]
-    if e0 == 0.0 and e1 == 0.0:
-        return 0.0
-    r = max(e0 / e1 if e1 > 0.0 else math.inf, e1 / e2 if e2 > 0.0 else math.inf)
-    return e0 * r * h ** len(E)
-
-
-def _step_length(E, H, eps):
-    """The longest step <= H whose estimated first term left out (see _next_term) is <= eps."""
-    e2, e1, e0 = E[-3], E[-2], E[-1]
-    r = max(e0 / e1 if e1 > 0.0 else math.inf, e1 / e2 if e2 > 0.0 else math.inf)
-    e_next = e0 * r
-    if not e_next > 0.0:
-        return H
-    return min(H, (eps / e_next) ** (1.0 / len(E)))
 
 
 def quat_mul4(a, b):
@@ -129,43 +93,6 @@ def _horner4(series, h):
         x2 = x2 * h + c2
         x3 = x3 * h + c3
     return x0, x1, x2, x3
-
-
-def two_body_series(r, v, mu, a_ext, degree):
-    """Taylor coefficients (about the step's start) of mu/|r|^3 and 3 mu/|r|^5 along the orbit
-    r'' = -mu r/|r|^3 + a_ext from (r, v): lists g, k of length degree + 1.
-
-    Recurrences: s = r.r, s^alpha by k s0 w_k = sum_{j=1..k} (alpha j - (k - j)) s_j w_{k-j}."""
-    R = [tuple(r), tuple(v)]
-    s0 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-    S = [s0]
-    W3 = [s0 ** -1.5]      # s^(-3/2)
-    W5 = [s0 ** -2.5]      # s^(-5/2)
-    ax, ay, az = a_ext
-    for n in range(degree):
-        # acceleration coefficient n needs r up to n and w3 up to n
-        a0 = a1 = a2 = 0.0
-        for w, (x0, x1, x2) in zip(W3, reversed(R[: n + 1])):
-            a0 += w * x0
-            a1 += w * x1
-            a2 += w * x2
-        a0, a1, a2 = -mu * a0, -mu * a1, -mu * a2
-        if n == 0:
-            a0, a1, a2 = a0 + ax, a1 + ay, a2 + az
-        f = 1.0 / ((n + 1) * (n + 2))
-        R.append((a0 * f, a1 * f, a2 * f))
-        # s_{n+1}, then w_{n+1}
-        m = n + 1
-        sm = 0.0
-        for (x0, x1, x2), (y0, y1, y2) in zip(R[: m + 1], reversed(R[: m + 1])):
-            sm += x0 * y0 + x1 * y1 + x2 * y2
-        S.append(sm)
-        for Wl, alpha in ((W3, -1.5), (W5, -2.5)):
-            acc = 0.0
-            for j in range(1, m + 1):
-                acc += (alpha * j - (m - j)) * S[j] * Wl[m - j]
-            Wl.append(acc / (m * s0))
-    return [mu * w for w in W3], [3.0 * mu * w for w in W5]
 
 
 class TaylorAttitude:
@@ -344,9 +271,9 @@ def _series_torque(body, w, q, H):
         e_last = max(max(abs(n0), abs(n1), abs(n2)) / ws,
                      abs(pk[0]), abs(pk[1]), abs(pk[2]), abs(pk[3]))
         E.append(e_last)
-        if k >= 2 and _next_term(E, H) <= eps:
+        if k >= 2 and next_term(E, H) <= eps * H:
             return W, P, k + 1, H
-    return W, P, MAX_ORDER, _step_length(E, H, eps)
+    return W, P, MAX_ORDER, step_length(E, H, eps)
 
 
 def _series_top(body, w, q, H):
@@ -407,9 +334,9 @@ def _series_top(body, w, q, H):
         e_last = max(max(abs(n0), abs(n1), abs(n2)) / ws,
                      abs(pk[0]), abs(pk[1]), abs(pk[2]), abs(pk[3]))
         E.append(e_last)
-        if k >= 2 and _next_term(E, H) <= eps:
+        if k >= 2 and next_term(E, H) <= eps * H:
             return W, P, k + 1, H
-    return W, P, MAX_ORDER, _step_length(E, H, eps)
+    return W, P, MAX_ORDER, step_length(E, H, eps)
 
 
 GG_SERIES_DEGREE = 4     # mu/|r|^3 and 3 mu/|r|^5 along the step: (n h)^5 ~ 1e-15 in LEO at 1 s
@@ -431,7 +358,7 @@ def _gg_orders(body, w, r, v, H, ws):
     k_norm = max(abs(K[i][0]) + abs(K[i][1]) + abs(K[i][2]) for i in range(3))
     bound = k_norm * 3.0 * body.mu * body._dI / (rn2 * rn) * H
     x = 2.5 * (wn + n) * H
-    target = body.eps * ws * 1e-2
+    target = body.eps * H * ws * 1e-2
     term = bound
     for m in range(MAX_ORDER + 1):
         term *= x / (m + 2)
@@ -450,7 +377,9 @@ def _series_gravity_gradient(body, w, q, r, v, H):
     ws = _scale_w(w, body.omega_floor)
     mu = body.mu
     ax, ay, az = body.a_ext
-    g_s, k_s = two_body_series(r, v, mu, body.a_ext, GG_SERIES_DEGREE)
+    _, (g_s, k_s) = two_body_coefficients(r, v, mu, body.a_ext, GG_SERIES_DEGREE, (-1.5, -2.5))
+    g_s = [mu * x for x in g_s]
+    k_s = [3.0 * mu * x for x in k_s]
     m_gg = _gg_orders(body, w, r, v, H, ws)
     w0, w1, w2 = w
     W = [(w0, w1, w2)]
@@ -541,6 +470,6 @@ def _series_gravity_gradient(body, w, q, r, v, H):
         e_last = max(max(abs(n0), abs(n1), abs(n2)) / ws,
                      abs(pk[0]), abs(pk[1]), abs(pk[2]), abs(pk[3]))
         E.append(e_last)
-        if k >= 2 and _next_term(E, H) <= eps:
+        if k >= 2 and next_term(E, H) <= eps * H:
             return W, P, k + 1, H
-    return W, P, MAX_ORDER, _step_length(E, H, eps)
+    return W, P, MAX_ORDER, step_length(E, H, eps)

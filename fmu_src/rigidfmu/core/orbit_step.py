@@ -1,0 +1,219 @@
+"""The orbit as the attitude propagators see it: a Taylor-series step under an applied force, and
+the exact Kepler flow's dense output, both as r(t), v(t) on plain floats.
+
+Under a force held constant over a step (zero-order hold) the center of mass follows
+
+    r'' = -mu r / |r|^3 + a,   a = F_ext / m_total,
+
+whose Taylor coefficients come from Cauchy products: with s = r . r and w = s^(-3/2),
+
+    r_{n+2} = (-mu sum_j w_j r_{n-j} + a [n = 0]) / ((n + 1)(n + 2)),
+    s_m = sum_j r_j . r_{m-j},   m s_0 w_m = sum_{j=1..m} (alpha j - (m - j)) s_j w_{m-j},  alpha = -3/2
+
+(Moore 1966; the power rule of Jorba & Zou 2005, sec. 2). The orbit turns at ~1e-4 rad/s (GEO)
+to ~1e-3 rad/s (LEO), so a 1 ms step needs order 2 and a 1000 s step in GEO order ~20. Order
+and step follow the rule of core.taylor_attitude: the estimated first term left out <= eps at
+the step's end.
+
+``KeplerDense`` is the torque-free orbit (F_ext = 0): the exact universal-variable flow
+(core.integrators.kepler_flow), interpolated on Chebyshev cells of the fixed grid of
+core.dense, so r(t), v(t) at the start of every attitude step cost a few microseconds instead
+of a Kepler solve (the gravity gradient needs r(t) only to interpolation accuracy, 1e-13).
+"""
+from __future__ import annotations
+
+import math
+
+from .dense import DenseOutput, cell_length
+from .integrators import kepler_flow
+from .taylor_control import DEFAULT_MAX_STEPS, StepBudget, next_term, step_length, local_eps
+
+MAX_ORDER = 24
+
+
+def two_body_coefficients(r, v, mu, a_ext, orders: int, powers=(-1.5,)):
+    """Taylor coefficients about t = 0 of r(t) (3-tuples, orders 0..orders) and of s^alpha,
+    s = |r|^2, for each alpha in ``powers`` (orders 0..orders), along r'' = -mu r/|r|^3 + a_ext."""
+    R = [tuple(float(x) for x in r), tuple(float(x) for x in v)]
+    s0 = R[0][0] ** 2 + R[0][1] ** 2 + R[0][2] ** 2
+    S = [s0]
+    Ws = [[s0 ** alpha] for alpha in powers]
+    W3 = Ws[0] if powers[0] == -1.5 else None
+    if W3 is None:
+        raise ValueError("the first power must be -3/2 (it drives the orbit)")
+    ax, ay, az = a_ext
+    for m in range(1, orders + 1):
+        if m >= 2:
+            n = m - 2
+            a0 = a1 = a2 = 0.0
+            for w, (x0, x1, x2) in zip(W3, reversed(R[: n + 1])):
+                a0 += w * x0
+                a1 += w * x1
+                a2 += w * x2
+            f = -mu / ((n + 1) * (n + 2))
+            if n == 0:
+                R.append((a0 * f + ax * 0.5, a1 * f + ay * 0.5, a2 * f + az * 0.5))
+            else:
+                R.append((a0 * f, a1 * f, a2 * f))
+        sm = 0.0
+        for (x0, x1, x2), (y0, y1, y2) in zip(R[: m + 1], reversed(R[: m + 1])):
+            sm += x0 * y0 + x1 * y1 + x2 * y2
+        S.append(sm)
+        for Wl, alpha in zip(Ws, powers):
+            acc = 0.0
+            for j in range(1, m + 1):
+                acc += (alpha * j - (m - j)) * S[j] * Wl[m - j]
+            Wl.append(acc / (m * s0))
+    return R[: orders + 1], Ws
+
+
+class TaylorOrbit:
+    """r, v under -mu r/|r|^3 + a_ext with a_ext constant per step, by Taylor steps."""
+
+    def __init__(self, mu, t0, r0, v0, tol=1e-10, a_ext=(0.0, 0.0, 0.0)):
+        self.mu = float(mu)
+        self.t = float(t0)
+        self.r = tuple(float(x) for x in r0)
+        self.v = tuple(float(x) for x in v0)
+        self.eps = local_eps(tol)
+        self.a_ext = tuple(float(x) for x in a_ext)
+        self.n_steps = 0
+        self.orders = 0
+        self.last = None            # (t, h, position coefficients) of the last step
+
+    def set_acceleration(self, a_ext):
+        self.a_ext = tuple(float(x) for x in a_ext)
+
+    def get_state(self) -> dict:
+        return {"t": self.t, "r": list(self.r), "v": list(self.v), "a_ext": list(self.a_ext),
+                "n_steps": self.n_steps, "orders": self.orders}
+
+    def set_state(self, s: dict):
+        self.t = float(s["t"])
+        self.r, self.v = tuple(map(float, s["r"])), tuple(map(float, s["v"]))
+        self.a_ext = tuple(map(float, s["a_ext"]))
+        self.n_steps, self.orders = int(s["n_steps"]), int(s["orders"])
+        self.last = None
+
+    def advance(self, t_end: float, max_steps: int | None = None) -> int:
+        budget = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+        taken = 0
+        while self.t < t_end:
+            if taken >= budget:
+                raise StepBudget(f"{budget} orbit steps reached only t = {self.t!r} s of "
+                                 f"t = {t_end!r} s", self.t)
+            H = t_end - self.t
+            h = self.step(H)
+            taken += 1
+            if h >= H * (1.0 - 1e-12):
+                self.t = t_end
+        return taken
+
+    def _series(self, H):
+        """Position coefficients up to the order the step needs (see taylor_control), and the
+        step length. Sizes: the position term relative to |r| and the velocity term it makes
+        relative to |v|. The recurrence of two_body_coefficients, computed order by order."""
+        (x0, x1, x2), (y0, y1, y2) = self.r, self.v
+        mu, eps = self.mu, self.eps
+        ax, ay, az = self.a_ext
+        s0 = x0 * x0 + x1 * x1 + x2 * x2
+        rn = math.sqrt(s0)
+        vn = max(math.sqrt(y0 * y0 + y1 * y1 + y2 * y2), math.sqrt(mu / rn))
+        R = [self.r, self.v]
+        S = [s0]
+        W = [1.0 / (s0 * rn)]                   # s^(-3/2)
+        inv_r = 1.0 / rn
+        inv_v = 1.0 / (vn * H)
+        E = [1.0, max(abs(y0), abs(y1), abs(y2)) * max(inv_r, inv_v)]
+        for m in range(2, MAX_ORDER + 1):
+            n = m - 2
+            if n >= 1:
+                # s_n and w_n = (s^-3/2)_n, which the acceleration of order n needs
+                sm = 0.0
+                for (a0, a1, a2), (b0, b1, b2) in zip(R[: n + 1], reversed(R[: n + 1])):
+                    sm += a0 * b0 + a1 * b1 + a2 * b2
+                S.append(sm)
+                acc = 0.0
+                for j in range(1, n + 1):
+                    acc += (-1.5 * j - (n - j)) * S[j] * W[n - j]
+                W.append(acc / (n * s0))
+            a0 = a1 = a2 = 0.0
+            for w, (c0, c1, c2) in zip(W, reversed(R[: n + 1])):
+                a0 += w * c0
+                a1 += w * c1
+                a2 += w * c2
+            f = -mu / ((n + 1) * (n + 2))
+            if n == 0:
+                c = (a0 * f + ax * 0.5, a1 * f + ay * 0.5, a2 * f + az * 0.5)
+            else:
+                c = (a0 * f, a1 * f, a2 * f)
+            R.append(c)
+            E.append(max(abs(c[0]), abs(c[1]), abs(c[2])) * max(inv_r, m * inv_v))
+            if m >= 3 and next_term(E, H) <= eps * H:
+                return R, H, m
+        return R, step_length(E, H, eps), MAX_ORDER
+
+    def step(self, H: float) -> float:
+        R, h, order = self._series(H)
+        x0 = x1 = x2 = 0.0
+        y0 = y1 = y2 = 0.0
+        for k in range(len(R) - 1, -1, -1):
+            c0, c1, c2 = R[k]
+            x0, x1, x2 = x0 * h + c0, x1 * h + c1, x2 * h + c2
+            if k >= 1:
+                y0, y1, y2 = y0 * h + k * c0, y1 * h + k * c1, y2 * h + k * c2
+        self.last = (self.t, h, R)
+        self.r, self.v = (x0, x1, x2), (y0, y1, y2)
+        self.t += h
+        self.n_steps += 1
+        self.orders += order
+        if not math.isfinite(x0 + x1 + x2 + y0 + y1 + y2):
+            raise FloatingPointError(f"non-finite orbit state at t = {self.t!r} s")
+        return h
+
+    def state_at(self, t: float):
+        """(r, v) at t within the last step, from its series."""
+        t0, h, R = self.last
+        s = t - t0
+        x = [0.0] * 3
+        y = [0.0] * 3
+        for k in range(len(R) - 1, -1, -1):
+            c = R[k]
+            for i in range(3):
+                x[i] = x[i] * s + c[i]
+                if k >= 1:
+                    y[i] = y[i] * s + k * c[i]
+        return tuple(x), tuple(y)
+
+
+class KeplerDense:
+    """(r, v) of the exact two-body flow from an epoch, interpolated on Chebyshev cells (core.dense:
+    a fixed grid from the epoch, cells of length 2 / rate with rate the orbit's angular rate at
+    periapsis; exact evaluation where a cell does not fit)."""
+
+    def __init__(self, mu, t0, r0, v0):
+        self.mu, self.t0 = float(mu), float(t0)
+        self.r0, self.v0 = [float(x) for x in r0], [float(x) for x in v0]
+        rn = math.sqrt(sum(x * x for x in self.r0))
+        vn = math.sqrt(sum(x * x for x in self.v0))
+        hx = self.r0[1] * self.v0[2] - self.r0[2] * self.v0[1]
+        hy = self.r0[2] * self.v0[0] - self.r0[0] * self.v0[2]
+        hz = self.r0[0] * self.v0[1] - self.r0[1] * self.v0[0]
+        hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+        # periapsis radius p / (1 + e) from the vis-viva energy and h
+        energy = 0.5 * vn * vn - self.mu / rn
+        e = math.sqrt(max(0.0, 1.0 + 2.0 * energy * hn * hn / (self.mu * self.mu)))
+        rp = max(hn * hn / self.mu / (1.0 + e), 1e-3 * rn)
+        rate = hn / rp ** 2 + 1e-12
+        self._dense = DenseOutput(self._exact, self.t0, cell_length(rate), [rn] * 3 + [vn] * 3,
+                                  rate=rate)
+
+    def _exact(self, t):
+        r, v = kepler_flow(self.r0, self.v0, self.mu, t - self.t0)
+        return r.tolist() + v.tolist()
+
+    def __call__(self, t):
+        x = self._dense(t)
+        if x is None:
+            x = self._exact(t)
+        return (x[0], x[1], x[2]), (x[3], x[4], x[5])
