@@ -34,7 +34,9 @@ from rigidfmu.core.taylor_attitude import TaylorAttitude
 
 ROOT = Path(__file__).resolve().parents[1]
 MU, R0, V0, OMEGA0 = peers.MU, peers.R0, peers.V0, peers.OMEGA0
-K = 0.005
+# a rate-damping gain that keeps the body turning at ~2.6 rad/s for the whole measurement (the
+# Detumbler's 0.005 N.m.s stops the cube in ~1 s, after which any propagator's series is trivial)
+K = 1e-5
 
 
 def damping(omega):
@@ -64,13 +66,27 @@ def taylor_satellite(J, gg, feedback, asym=False):
     return step, prop
 
 
-def taylor_top(J_body, feedback):
+def taylor_free(make_prop):
+    """Free-running steps with the outputs at the communication points from the step's series:
+    what the FMU can do while the inputs stay unchanged (issue 17's constant torques)."""
+    prop = make_prop()
+
+    def step(t_end):
+        prop.advance_free(t_end)
+    return step, prop
+
+
+def _top_prop(J_body=None, tau=(0.0, 0.0, 0.0)):
     p = SpinnerParams(J_body=None if J_body is None else peers.sym3(J_body))
     mgL = p.m * p.g * p.L
     th = math.radians(30.0)
-    prop = TaylorAttitude(p.J_o, 0.0, rot_to_quat(euler_zxz_to_rot(0.0, th)),
-                          initial_body_rate(th, 4 * math.pi, 0.0, 0.0), mgL=mgL,
+    return TaylorAttitude(p.J_o, 0.0, rot_to_quat(euler_zxz_to_rot(0.0, th)),
+                          initial_body_rate(th, 4 * math.pi, 0.0, 0.0), mgL=mgL, tau=tau,
                           omega_floor=4 * math.pi)
+
+
+def taylor_top(J_body, feedback):
+    prop = _top_prop(J_body)
 
     def step(t_end):
         if feedback is not None:
@@ -137,6 +153,15 @@ CASES = (
     ("spinner 4 pi, spin motor every step", "Taylor", lambda: taylor_top(None, spin_motor)),
     ("spinner 4 pi, spin motor every step", "today", lambda: today_top(spin_motor)),
     ("spinner asymmetric disk, torque-free", "Taylor", lambda: taylor_top(peers.ASYMMETRIC_DISK, None)),
+    ("satellite asymmetric, gravity gradient + constant tau", "free", lambda: taylor_free(
+        lambda: TaylorAttitude(J_ASYM, 0.0, (1.0, 0.0, 0.0, 0.0), OMEGA0, tau=(1e-5, -5e-6, 2e-6),
+                               gravity_gradient=True, orbit=KeplerDense(MU, 0.0, R0, V0), mu=MU))),
+    ("satellite m0=0.1, constant tau", "free", lambda: taylor_free(
+        lambda: TaylorAttitude(J_CORNER, 0.0, (1.0, 0.0, 0.0, 0.0), OMEGA0, tau=(1e-5, -5e-6, 2e-6)))),
+    ("spinner 4 pi, constant spin motor 0.05", "free", lambda: taylor_free(
+        lambda: _top_prop(tau=(0.0, 0.0, 0.05)))),
+    ("spinner asymmetric disk, torque-free", "free", lambda: taylor_free(
+        lambda: _top_prop(peers.ASYMMETRIC_DISK))),
     ("Kepler dense output lookup (r, v)", "piece", kepler_lookup),
     ("Lagrange-top flow evaluation", "piece", lagrange_evaluation),
 )
@@ -159,6 +184,7 @@ def per_step(make, dt, n, repeats):
     info = {}
     if hasattr(obj, "orders") and getattr(obj, "n_steps", 0):
         info = dict(mean_order=obj.orders / obj.n_steps, internal_steps_per_comm_step=obj.n_steps / (t / dt))
+    # the per-simulated-second cost for issue 17's outputs is the per-step cost at that dt / dt
     return statistics.median(samples), samples, info
 
 

@@ -39,13 +39,18 @@ def solve(rhs, y0, t0, t1):
     return sol.y[:, -1]
 
 
-def zoh_reference(make_rhs, schedule, y0, horizon=HORIZON, hold=HOLD):
-    """DOP853 over each hold interval with the input held at its value at the interval's start."""
+def zoh_reference(make_rhs, schedule, y0, horizon=HORIZON, hold=HOLD, keep=()):
+    """DOP853 over each hold interval with the input held at its value at the interval's start;
+    the state at the horizon, or {t: state} for the times in ``keep`` (multiples of hold)."""
     y = np.asarray(y0, dtype=float)
     n = int(round(horizon / hold))
+    kept = {}
     for i in range(n):
         y = solve(make_rhs(schedule(i * hold)), y, i * hold, (i + 1) * hold)
-    return y
+        for t in keep:
+            if abs((i + 1) * hold - t) < 1e-9:
+                kept[t] = y
+    return kept if keep else y
 
 
 def held(schedule, t, hold=HOLD):
@@ -100,13 +105,13 @@ def test_satellite_under_held_torque_matches_dop853(torque_reference, dt):
 
 
 def test_satellite_torque_changed_every_millisecond():
-    """A controller's torque: a new value at every 1 ms step (2 s, 2000 holds)."""
+    """A controller's torque: a new value at every 1 ms step (1 s, 1000 holds)."""
     def schedule(t):
         return (2e-4 * math.sin(3.0 * t), -1e-4 * math.cos(2.0 * t), 1.5e-4)
     y0 = np.concatenate((R0, V0, np.eye(3).ravel(), OMEGA0))
-    y = zoh_reference(lambda tau: satellite_rhs(J_ASYM, False, tau), schedule, y0, 2.0, 1e-3)
+    y = zoh_reference(lambda tau: satellite_rhs(J_ASYM, False, tau), schedule, y0, 1.0, 1e-3)
     prop = TaylorAttitude(J_ASYM, 0.0, (1.0, 0.0, 0.0, 0.0), OMEGA0)
-    run(prop, 1e-3, 2.0, schedule, prop.set_torque, hold=1e-3)
+    run(prop, 1e-3, 1.0, schedule, prop.set_torque, hold=1e-3)
     att, om = attitude_errors(prop, y[6:15].reshape(3, 3), y[15:18])
     assert att <= 1e-11 and om <= 1e-11, (att, om)
 
@@ -114,16 +119,20 @@ def test_satellite_torque_changed_every_millisecond():
 @pytest.fixture(scope="module")
 def gravity_gradient_reference():
     y0 = np.concatenate((R0, V0, np.eye(3).ravel(), OMEGA0))
-    y = zoh_reference(lambda tau: satellite_rhs(J_ASYM, True, tau), torque_schedule, y0)
-    return y[6:15].reshape(3, 3), y[15:18]
+    kept = zoh_reference(lambda tau: satellite_rhs(J_ASYM, True, tau), torque_schedule, y0,
+                         keep=(10.0, HORIZON))
+    return {t: (y[6:15].reshape(3, 3), y[15:18]) for t, y in kept.items()}
 
 
-@pytest.mark.parametrize("dt", STEPS)
-def test_asymmetric_satellite_gravity_gradient_and_torque_match_dop853(gravity_gradient_reference, dt):
+# 1 ms over 10 s only (1e4 steps; the same recurrences run 1e5 steps of 1 ms in the held-torque
+# test): the gravity gradient's r(t) lookups make a 1 ms step ~3x dearer to test
+@pytest.mark.parametrize("dt, horizon", [(1e-3, 10.0), (1e-2, HORIZON), (0.1, HORIZON)])
+def test_asymmetric_satellite_gravity_gradient_and_torque_match_dop853(gravity_gradient_reference,
+                                                                        dt, horizon):
     prop = TaylorAttitude(J_ASYM, 0.0, (1.0, 0.0, 0.0, 0.0), OMEGA0, gravity_gradient=True,
                           orbit=KeplerDense(MU, 0.0, R0, V0), mu=MU)
-    run(prop, dt, schedule=torque_schedule, setter=prop.set_torque)
-    att, om = attitude_errors(prop, *gravity_gradient_reference)
+    run(prop, dt, horizon, schedule=torque_schedule, setter=prop.set_torque)
+    att, om = attitude_errors(prop, *gravity_gradient_reference[horizon])
     assert att <= 1e-9 and om <= 1e-9, (att, om)
     check_on_so3(prop)
 

@@ -40,7 +40,8 @@ import math
 from .orbit_step import two_body_coefficients
 from .taylor_control import DEFAULT_MAX_STEPS, StepBudget, next_term, step_length, local_eps
 
-MAX_ORDER = 20
+MAX_ORDER = 24
+MAX_STEP = 1e4       # s: a series that ends (a body at rest) allows any step; keep it finite
 
 
 def _mat(J):
@@ -130,6 +131,7 @@ class TaylorAttitude:
         self.n_steps = 0
         self.orders = 0            # sum of the orders used (for the benchmark)
         self.last = None           # (t, q, h, omega series, p series) of the last step
+        self.h_allowed = math.inf  # the longest step the last series allowed (inf: not cut)
 
     # --- inputs ---------------------------------------------------------------------------
     def set_torque(self, tau):
@@ -141,7 +143,8 @@ class TaylorAttitude:
     # --- FMU state: plain JSON values --------------------------------------------------------
     def get_state(self) -> dict:
         return {"t": self.t, "q": list(self.q), "omega": list(self.omega), "tau": list(self.tau),
-                "a_ext": list(self.a_ext), "n_steps": self.n_steps, "orders": self.orders}
+                "a_ext": list(self.a_ext), "n_steps": self.n_steps, "orders": self.orders,
+                "h_allowed": None if math.isinf(self.h_allowed) else self.h_allowed}
 
     def set_state(self, s: dict):
         self.t = float(s["t"])
@@ -150,27 +153,34 @@ class TaylorAttitude:
         self.tau = tuple(float(x) for x in s["tau"])
         self.a_ext = tuple(float(x) for x in s["a_ext"])
         self.n_steps, self.orders = int(s["n_steps"]), int(s["orders"])
+        self.h_allowed = math.inf if s["h_allowed"] is None else float(s["h_allowed"])
         self.last = None
 
     # --- stepping ---------------------------------------------------------------------------
     def advance(self, t_end: float, max_steps: int | None = None):
-        """Steps to exactly t_end (the last one shortened to land on it)."""
+        """Steps to exactly t_end. A span longer than the last step the series allowed is split
+        into equal steps (not long ones and a short remainder: the remainder would cost a whole
+        series for little time); each is still cut where its own series says."""
         budget = DEFAULT_MAX_STEPS if max_steps is None else max_steps
         taken = 0
         while self.t < t_end:
             if taken >= budget:
                 raise StepBudget(f"{budget} Taylor steps reached only t = {self.t!r} s of "
                                  f"t = {t_end!r} s", self.t)
-            H = t_end - self.t
+            span = t_end - self.t
+            H = span
+            if self.h_allowed < span:
+                H = span / math.ceil(span / self.h_allowed * (1.0 - 1e-9))
             h = self.step(H)
             taken += 1
-            if h >= H * (1.0 - 1e-12):
+            if h >= span * (1.0 - 1e-12):
                 self.t = t_end
         return taken
 
     def step(self, H: float) -> float:
         """One Taylor step of length min(H, what the series allows); returns the length."""
         w, q, t = self.omega, self.q, self.t
+        H = min(H, MAX_STEP)
         if self.mgL != 0.0:
             W, P, order, h = _series_top(self, w, q, H)
         elif self.gravity_gradient:
@@ -180,6 +190,8 @@ class TaylorAttitude:
             W, P, order, h = _series_torque(self, w, q, H)
         if not h > 0.0 or not math.isfinite(h):
             raise FloatingPointError(f"Taylor step length {h!r} at t = {t!r} s")
+        # cut: that is the step to plan with; not cut: it may be longer next time
+        self.h_allowed = h if h < H else self.h_allowed * 1.25
         om = _horner3(W, h)
         qn = quat_mul4(q, _horner4(P, h))
         n = 1.0 / math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
@@ -192,6 +204,27 @@ class TaylorAttitude:
         if not math.isfinite(om[0] + om[1] + om[2]):
             raise FloatingPointError(f"non-finite angular velocity at t = {self.t!r} s")
         return h
+
+    def advance_free(self, t_end: float, max_steps: int | None = None):
+        """To t_end by free-running steps of the length the series allows (not clipped to t_end),
+        with the state at t_end from the last step's series (:meth:`dense`), for a master whose
+        inputs stay unchanged between communication points shorter than those steps. Returns
+        (q, omega) at t_end; the propagator itself stays at the end of its last step (>= t_end),
+        so a changed input must restart it from these values (:meth:`restart`)."""
+        budget = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+        taken = 0
+        while self.last is None or self.t < t_end:
+            if taken >= budget:
+                raise StepBudget(f"{budget} Taylor steps reached only t = {self.t!r} s of "
+                                 f"t = {t_end!r} s", self.t)
+            self.step(math.inf)
+            taken += 1
+        return self.dense(t_end)
+
+    def restart(self, t: float, q, omega):
+        """Continue from (q, omega) at t (e.g. a dense value where an input changed)."""
+        self.t, self.q, self.omega, self.last = float(t), tuple(q), tuple(omega), None
+        self.h_allowed = math.inf
 
     def dense(self, t: float):
         """(q, omega) at t within the last step, from its series (no new step)."""
@@ -342,6 +375,14 @@ def _series_top(body, w, q, H):
 GG_SERIES_DEGREE = 4     # mu/|r|^3 and 3 mu/|r|^5 along the step: (n h)^5 ~ 1e-15 in LEO at 1 s
 
 
+def _orbit_rate(r, v):
+    """|r x v| / |r|^2: how fast the direction of r turns."""
+    hx = r[1] * v[2] - r[2] * v[1]
+    hy = r[2] * v[0] - r[0] * v[2]
+    hz = r[0] * v[1] - r[1] * v[0]
+    return math.sqrt(hx * hx + hy * hy + hz * hz) / (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+
+
 def _gg_orders(body, w, r, v, H, ws):
     """How many gravity-gradient torque coefficients matter for a step of at most H: the
     smallest m with |J^-1| tau_max H (Om H)^(m+1) / (m+2)! <= eps |omega|, where tau_max =
@@ -349,10 +390,7 @@ def _gg_orders(body, w, r, v, H, ws):
     torque turns (it is quadratic in r_b, which turns at |omega| + the orbit's rate)."""
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
     rn = math.sqrt(rn2)
-    hx = r[1] * v[2] - r[2] * v[1]
-    hy = r[2] * v[0] - r[0] * v[2]
-    hz = r[0] * v[1] - r[1] * v[0]
-    n = math.sqrt(hx * hx + hy * hy + hz * hz) / rn2
+    n = _orbit_rate(r, v)
     wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     K = body.J_inv
     k_norm = max(abs(K[i][0]) + abs(K[i][1]) + abs(K[i][2]) for i in range(3))
@@ -377,6 +415,9 @@ def _series_gravity_gradient(body, w, q, r, v, H):
     ws = _scale_w(w, body.omega_floor)
     mu = body.mu
     ax, ay, az = body.a_ext
+    # mu/|r|^3 and 3 mu/|r|^5 are series of degree GG_SERIES_DEGREE in time: they hold to
+    # (n h)^5 ~ 1e-15 of the torque for steps up to 1e-3 / n (15 min in LEO)
+    H = min(H, 1e-3 / max(_orbit_rate(r, v), 1e-300))
     _, (g_s, k_s) = two_body_coefficients(r, v, mu, body.a_ext, GG_SERIES_DEGREE, (-1.5, -2.5))
     g_s = [mu * x for x in g_s]
     k_s = [3.0 * mu * x for x in k_s]
