@@ -91,11 +91,7 @@ class SatelliteCase:
     def start_values(self) -> dict:
         values = {"m0": self.m0, "gravity_gradient": self.gravity_gradient}
         values.update({f"tau_ext[{i + 1}]": float(x) for i, x in enumerate(self.tau_ext) if x})
-        if self.J_body is not None:
-            values["inertia_from_geometry"] = False
-            for name, x in zip(("J_body[1,1]", "J_body[2,2]", "J_body[3,3]", "J_body[1,2]",
-                                "J_body[1,3]", "J_body[2,3]"), self.J_body):
-                values[name] = float(x)
+        values.update(j_body_start_values(self.J_body))
         return values
 
 
@@ -123,12 +119,16 @@ class SpinnerCase:
             values["integrator"] = self.integrator
         if self.tau3:
             values["tau_ext[3]"] = self.tau3
-        if self.J_body is not None:
-            values["inertia_from_geometry"] = False
-            for name, x in zip(("J_body[1,1]", "J_body[2,2]", "J_body[3,3]", "J_body[1,2]",
-                                "J_body[1,3]", "J_body[2,3]"), self.J_body):
-                values[name] = float(x)
+        values.update(j_body_start_values(self.J_body))
         return values
+
+
+def j_body_start_values(J_body) -> dict:
+    """The FMU start values that make it use J_body (J11, J22, J33, J12, J13, J23), or {}."""
+    if J_body is None:
+        return {}
+    names = ("J_body[1,1]", "J_body[2,2]", "J_body[3,3]", "J_body[1,2]", "J_body[1,3]", "J_body[2,3]")
+    return {"inertia_from_geometry": False, **{n: float(x) for n, x in zip(names, J_body)}}
 
 
 def sym3(j) -> np.ndarray:

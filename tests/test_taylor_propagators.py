@@ -235,6 +235,25 @@ def test_asymmetric_top_matches_dop853_and_keeps_its_energy(asymmetric_top_refer
     assert abs(energy() / E0 - 1.0) <= 1e-12
 
 
+def test_free_running_steps_with_dense_outputs_match_dop853():
+    """Outputs every 0.01 s from the series of longer free-running steps (unchanged input), then a
+    restart from a dense value where the input changes: the same motion as DOP853's."""
+    prop, p, mgL, y0 = top()
+    prop.set_torque((0.0, 0.0, 0.05))
+    for i in range(1, 301):
+        q, w = prop.advance_free(0.01 * i)
+    assert prop.n_steps < 100                   # fewer steps than outputs
+    prop.restart(3.0, q, w)
+    prop.set_torque((0.0, 0.0, -0.02))
+    for i in range(301, 601):
+        q, w = prop.advance_free(0.01 * i)
+    y = solve(spinner_rhs(p.J_o, mgL, (0.0, 0.0, 0.05)), y0, 0.0, 3.0)
+    y = solve(spinner_rhs(p.J_o, mgL, (0.0, 0.0, -0.02)), y, 3.0, 6.0)
+    R = quat_to_rot(np.array(q))
+    assert rotation_angle(R.T @ y[0:9].reshape(3, 3)) <= 1e-10
+    assert np.linalg.norm(np.array(w) - y[9:12]) <= 1e-10
+
+
 def test_symmetric_top_stays_between_the_closed_form_turning_points():
     prop, p, mgL, _ = top(omega0=2 * math.pi)
     closed = LagrangeTop(p.J_o[0, 0], p.J_o[2, 2], mgL, 2 * math.pi, math.radians(30.0))
