@@ -174,14 +174,17 @@ def per_step(make, dt, n, repeats):
     for _ in range(min(n, 50)):            # warm-up
         t += dt
         step(t)
-    samples = []
+    samples, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n):
             t += dt
             step(t)
         samples.append((time.perf_counter() - t0) / n * 1e6)
-    info = {}
+        cpu.append((time.process_time() - c0) / n * 1e6)
+    # on a shared machine the least disturbed repeat (min CPU time) is the best estimate of the
+    # cost itself; the median wall time is what the rules ask for
+    info = dict(min_cpu_us=min(cpu))
     if hasattr(obj, "orders") and getattr(obj, "n_steps", 0):
         info = dict(mean_order=obj.orders / obj.n_steps, internal_steps_per_comm_step=obj.n_steps / (t / dt))
     # the per-simulated-second cost for issue 17's outputs is the per-step cost at that dt / dt

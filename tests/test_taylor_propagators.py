@@ -303,6 +303,28 @@ def test_kepler_dense_matches_the_exact_flow():
         assert np.linalg.norm(np.array(v) - v_x) <= 1e-11 * np.linalg.norm(v_x)
 
 
+# --- the envelope: bodies at rest, fast spins, extreme inertia ratios -------------------------
+
+@pytest.mark.parametrize("J, omega0, tau, dt, horizon", [
+    (np.diag([1.0, 2.0, 2.5]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, 3.0),       # at rest, no torque
+    (np.diag([1.0, 2.0, 2.5]), (0.0, 0.0, 0.0), (0.3, -0.2, 0.1), 0.25, 3.0),     # spun up from rest
+    (np.diag([1.0, 1.0, 1e-3]), (0.1, -0.2, 30.0), (0.0, 0.0, 1e-4), 0.1, 3.0),   # rod about its axis
+    (sym3(ASYMMETRIC_CUBE), (40.0, -60.0, 100.0), (1e-3, 0.0, 0.0), 0.5, 1.0),    # 120 rad/s
+    (1e-9 * sym3(ASYMMETRIC_CUBE), (1.0, 2.0, 3.0), (1e-14, 0.0, 0.0), 0.3, 3.0),  # tiny and light
+], ids=["rest", "spin-up", "rod", "fast", "tiny"])
+def test_envelope_matches_dop853(J, omega0, tau, dt, horizon):
+    y0 = np.concatenate((R0, V0, np.eye(3).ravel(), omega0))
+    y = solve(satellite_rhs(J, False, tau), y0, 0.0, horizon)
+    prop = TaylorAttitude(J, 0.0, (1.0, 0.0, 0.0, 0.0), omega0, tau=tau)
+    run(prop, dt, horizon)
+    att, om = attitude_errors(prop, y[6:15].reshape(3, 3), y[15:18])
+    scale = max(np.linalg.norm(omega0), 1.0)
+    assert att <= 1e-10 * scale * horizon and om <= 1e-10 * scale, (att, om)
+    check_on_so3(prop)
+    q, w = TaylorAttitude(J, 0.0, (1.0, 0.0, 0.0, 0.0), omega0, tau=tau).advance_free(horizon)
+    assert rotation_angle(quat_to_rot(np.array(q)).T @ y[6:15].reshape(3, 3)) <= 1e-10 * scale * horizon
+
+
 # --- state, budget -----------------------------------------------------------------------------
 
 def test_state_round_trips_through_json_bit_for_bit():
