@@ -186,7 +186,8 @@ def per_step(make, dt, n, repeats):
     # cost itself; the median wall time is what the rules ask for
     info = dict(min_cpu_us=min(cpu))
     if hasattr(obj, "orders") and getattr(obj, "n_steps", 0):
-        info = dict(mean_order=obj.orders / obj.n_steps, internal_steps_per_comm_step=obj.n_steps / (t / dt))
+        info.update(mean_order=obj.orders / obj.n_steps,
+                    internal_steps_per_comm_step=obj.n_steps / (t / dt))
     # the per-simulated-second cost for issue 17's outputs is the per-step cost at that dt / dt
     return statistics.median(samples), samples, info
 
