@@ -419,10 +419,12 @@ def _series_gravity_gradient(body, w, q, r, v, H):
     # mu/|r|^3 and 3 mu/|r|^5 are series of degree GG_SERIES_DEGREE in time: they hold to
     # (n h)^5 ~ 1e-15 of the torque for steps up to 1e-3 / n (15 min in LEO)
     H = min(H, 1e-3 / max(_orbit_rate(r, v), 1e-300))
-    _, (g_s, k_s) = two_body_coefficients(r, v, mu, body.a_ext, GG_SERIES_DEGREE, (-1.5, -2.5))
+    m_gg = _gg_orders(body, w, r, v, H, ws)
+    # the torque's coefficients stop at m_gg, so its series need no higher degree (1-2 at 1 ms)
+    _, (g_s, k_s) = two_body_coefficients(r, v, mu, body.a_ext, max(1, min(GG_SERIES_DEGREE, m_gg)),
+                                          (-1.5, -2.5))
     g_s = [mu * x for x in g_s]
     k_s = [3.0 * mu * x for x in k_s]
-    m_gg = _gg_orders(body, w, r, v, H, ws)
     w0, w1, w2 = w
     W = [(w0, w1, w2)]
     Hs = [(J00 * w0 + J01 * w1 + J02 * w2, J10 * w0 + J11 * w1 + J12 * w2,
