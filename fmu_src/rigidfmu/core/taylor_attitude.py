@@ -397,7 +397,7 @@ def _gg_orders(body, w, r, v, H, ws):
     k_norm = max(abs(K[i][0]) + abs(K[i][1]) + abs(K[i][2]) for i in range(3))
     bound = k_norm * 3.0 * body.mu * body._dI / (rn2 * rn) * H
     x = 2.5 * (wn + n) * H
-    target = body.eps * H * ws * 1e-2
+    target = body.eps * H * ws * 0.1      # the bound is already ~10x above the torque
     term = bound
     for m in range(MAX_ORDER + 1):
         term *= x / (m + 2)
