@@ -25,12 +25,12 @@ removes round-off (the truncation error is held far below it). The torques:
   disk's center at L e3): gamma' = gamma x omega (Poisson's equation).
 
 Order and step (core.taylor_control): orders are added until the estimated first term left
-out at the longest step wanted is below ``eps`` (omega scaled by its size, p absolutely), up to
-MAX_ORDER; at MAX_ORDER the step is shortened until it is. So a 1 ms step of a satellite
+out at the longest step h wanted is below eps h (error per unit step; omega scaled by its size,
+p absolutely), up to MAX_ORDER; at MAX_ORDER the step is shortened until it is. So a 1 ms step of a satellite
 turning at 2.6 rad/s takes order 5, a 10 ms step 6-7, a 0.1 s step 7-11, and it covers up to
 ~0.5 s per step at order 24; the top at 12.6 rad/s takes order 7 at 1 ms, 10 at 10 ms. The
 gravity-gradient coefficients stop earlier: beyond the order where what they could add at the
-step's end is below eps (its torque is ~1e-9 of the body's own dynamics in GEO).
+step's end is below eps h (its torque is ~1e-9 of the body's own dynamics in GEO).
 
 Numpy is not used here: on 3-vectors its per-call cost exceeds the arithmetic.
 """
