@@ -39,11 +39,16 @@ SATELLITE_CASES = {
     "exact axisymmetric flow (corner mass)": ({"m0": 0.1}, None, 0.5),
     "gravity gradient on the axisymmetric body (interaction-picture collocation)": (
         {"m0": 0.1, "gravity_gradient": True, **LEO}, None, 0.5),
-    "Lie-group RK with gravity gradient": ({"gravity_gradient": True, **LEO, **ASYMMETRIC}, None, 0.5),
+    "Taylor series with gravity gradient": ({"gravity_gradient": True, **LEO, **ASYMMETRIC}, None, 0.5),
+    "Lie-group RK with gravity gradient": ({"gravity_gradient": True, "integrator": 1, **LEO, **ASYMMETRIC},
+                                           None, 0.5),
     "coupled integrator": ({"m0": 0.1, "integrator": 1}, None, 0.5),
     "asymmetric body": (ASYMMETRIC, None, 0.5),
     "force switched on mid-run": ({"m0": 0.1}, f_ext_after(3, [1e-3, 0.0, 2e-3]), 0.5),
     "dense output at 1 ms steps": ({"m0": 0.1}, None, 1e-3),
+    "force and torque changed every step (Taylor orbit and attitude)": (
+        {"m0": 0.1, "gravity_gradient": True}, lambda k: {**vec("F_ext", [1e-3 * (k % 3), 0.0, 2e-3]),
+                                                          **vec("tau_ext", [0.0, 1e-5 * (k % 2), 0.0])}, 1e-2),
     "torque switched on during dense output": ({"m0": 0.1}, lambda k: vec(
         "tau_ext", [0.0, 1e-4 if k >= 7 else 0.0, 0.0]), 1e-3),
 }
@@ -52,6 +57,9 @@ SPINNER_CASES = {
     "Lie-group RK scheme": ({"integrator": 1, "omega0": 20.0, "theta0": 1.2}, None, 0.1),
     "fast top with initial rates": ({"omega0": 40.0, "thetadot0": 0.3, "psidot0": -1.0}, None, 0.05),
     "spin motor torque": ({"theta0": 1.0}, lambda k: vec("tau_ext", [0.0, 0.0, 0.2 * (k % 3)]), 0.1),
+    "asymmetric disk (Taylor series)": ({"inertia_from_geometry": False, "J_body[1,1]": 0.3,
+                                         "J_body[2,2]": 0.25, "J_body[3,3]": 0.5, "J_body[1,2]": 0.01},
+                                        None, 0.1),
     "dense output at 1 ms steps": ({"omega0": 6 * math.pi}, None, 1e-3),
     "motor switched on during dense output": ({}, lambda k: vec(
         "tau_ext", [0.0, 0.0, 0.2 if k >= 7 else 0.0]), 1e-3),
@@ -156,7 +164,7 @@ def test_serialized_state_continues_identically_in_another_process(request, tmp_
 
 
 def test_serialization_is_deterministic_json(sat):
-    start, _, dt = SATELLITE_CASES["Lie-group RK with gravity gradient"]
+    start, _, dt = SATELLITE_CASES["Taylor series with gravity gradient"]
     with listening():
         a = fmu_a = sat.start(sat.new("a"), start)
         b = sat.start(sat.new("b"), start)
@@ -180,9 +188,9 @@ def test_serialization_is_deterministic_json(sat):
     payload = blob[16:].decode()
     state = json.loads(payload)
     assert json.dumps(state, sort_keys=True, separators=(",", ":")) == payload
-    rot = state["dyn"]["rot"]
-    # the integrator's own state is in it, not only the FMU's variables
-    assert rot["h"] > 0 and len(rot["_f0"]) == 3 and rot["n_steps"] > 0 and rot["n_rhs"] > 0
+    taylor = state["dyn"]["taylor"]["body"]
+    # the propagator's own state is in it, not only the FMU's variables
+    assert taylor["n_steps"] > 0 and len(taylor["q"]) == 4 and len(taylor["last"][3]) > 3
     assert state["dyn"]["epoch"]["t"] == 0.0 and state["time"] == 3 * dt
     assert set(state["values"]) >= {"m", "m0", "r0", "F_ext", "r", "R", "impacted"}
 
@@ -329,6 +337,7 @@ def test_core_snapshot_covers_every_attribute():
     objects = []
     for kw, loads in [({"m0": 0.1}, None), ({"m0": 0.1, "gravity_gradient": True}, None),
                       ({}, ([1e-3, 0.0, 0.0], [0.0, 1e-5, 0.0])),
+                      ({"m0": 0.1, "gravity_gradient": True}, ([1e-3, 0.0, 0.0], [0.0, 1e-5, 0.0])),
                       ({"J_body": np.diag([0.004, 0.005, 0.007])}, None)]:
         p = SatelliteParams(**kw)
         d = SatelliteDynamics(p, 0.0, r0, circular_orbit_velocity(r0, p.mu), [0.9, 0.1, -0.3, 0.3],

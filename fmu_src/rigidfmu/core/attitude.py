@@ -11,11 +11,15 @@ holding t, omega = ``rot.x`` and the unit quaternion ``rot.q``) to a later time:
   (:class:`TorqueFreeAxisymmetric`), evaluated from its epoch, so nothing accumulates;
 - :class:`GravityGradientPrecession`: the free precession exact and the gravity gradient's
   effect by Gauss collocation in the interaction picture (``core.gravity_gradient``);
+- :class:`TaylorScheme`: Taylor series of Euler's equations and the quaternion
+  (``core.taylor_attitude``) under a torque held over the communication step, with the
+  gravity gradient along the orbit's r(t), any inertia: what runs whenever a torque input
+  acts or the body is not axisymmetric, so an input set every step costs one short series;
 - :class:`LieGroupRK`: the DP5(4) Runge-Kutta-Munthe-Kaas integrator on Euler's equations,
-  any torque, any inertia.
+  any torque, any inertia (the general, plain scheme that ``integrator = 1`` asks for).
 
 Which one applies is decided in one place, ``SatelliteDynamics._scheme``; the orbit (and the
-coupled integrator of ``integrator = 1`` or a force) is not an attitude scheme.
+coupled integrator of ``integrator = 1``) is not an attitude scheme.
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ import numpy as np
 from . import gravity_gradient
 from .gravity_gradient import GravityGradientAxisymmetric
 from .so3 import expm_so3, rot9_to_quat
+from .taylor_attitude import TaylorAttitude
 
 
 @dataclass
@@ -179,3 +184,67 @@ class LieGroupRK:
 
     def get_state(self) -> None:
         return None                     # all of it is rot's
+
+
+class TaylorScheme:
+    """Taylor steps (:class:`~rigidfmu.core.taylor_attitude.TaylorAttitude`) from the attitude
+    ``rot`` holds now: the torque ``tau`` held per communication step, optionally the gravity
+    gradient with ``orbit(t) -> (r, v)`` (plain floats; r to interpolation accuracy suffices) and
+    ``a_ext`` the orbit's non-gravitational acceleration. ``rot`` holds the attitude at the last
+    communication point after every advance, so any other scheme can take over from it.
+
+    Two modes, chosen from the inputs' history: while they change (a controller in the loop),
+    steps end at every communication point (``TaylorAttitude.advance``) and a new value
+    continues from the current state (:meth:`set_loads`: nothing restarts); once they stayed
+    the same for FREE_AFTER communication steps (a satellite only: ``on_step`` None, no force),
+    the steps take the length their series allows and the communication points between read
+    the last step's polynomial (``advance_free``: at 1 ms one series serves hundreds of points).
+    A change then restarts the steps from the interpolated state at the current point."""
+
+    FREE_AFTER = 2
+
+    def __init__(self, rot, J, tol: float, tau, gravity_gradient: bool = False, orbit=None,
+                 mu: float = 0.0, a_ext=(0.0, 0.0, 0.0), omega_floor: float = 1e-3, mgL: float = 0.0):
+        self.rot = rot
+        self.body = TaylorAttitude(J, rot.t, rot.q.tolist(), rot.x.tolist(), tol, tau, mgL=mgL,
+                                   gravity_gradient=gravity_gradient, orbit=orbit, mu=mu,
+                                   omega_floor=omega_floor)
+        self.body.set_acceleration(a_ext)
+        self.calm = 0                    # communication steps since the loads last changed
+
+    def set_loads(self, tau, a_ext=(0.0, 0.0, 0.0)):
+        body, rot = self.body, self.rot
+        if body.t > rot.t:
+            # free-running steps ran ahead of the communication point: continue from the state
+            # interpolated there, under the new loads
+            q, w = body.dense(rot.t)
+            body.restart(rot.t, q, w)
+        body.tau = tuple(tau)
+        body.a_ext = tuple(a_ext)
+        self.calm = 0
+
+    def advance(self, t_stop: float, max_steps=None, on_step=None):
+        body, rot = self.body, self.rot
+        free = (self.calm >= self.FREE_AFTER and on_step is None
+                and not (body.a_ext[0] or body.a_ext[1] or body.a_ext[2]))
+        self.calm += 1
+        if free:
+            q, w = body.advance_free(t_stop, max_steps)
+            rot.t, rot.x, rot.q = t_stop, np.array(w), np.array(q)
+        else:
+            if body.t > rot.t:           # leaving the free-running mode
+                body.restart(rot.t, *body.dense(rot.t))
+            body.advance(t_stop, max_steps, on_step)
+            rot.t, rot.x, rot.q = body.t, np.array(body.omega), np.array(body.q)
+        rot.invalidate()
+
+    def steps_estimate(self, t_end: float) -> float:
+        return self.body.steps_estimate(t_end)
+
+    def get_state(self) -> dict:
+        return {"body": self.body.get_state(), "calm": self.calm}
+
+    def set_state(self, s: dict) -> "TaylorScheme":
+        self.body.set_state(s["body"])
+        self.calm = int(s["calm"])
+        return self

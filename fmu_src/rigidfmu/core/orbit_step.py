@@ -30,6 +30,7 @@ from .integrators import StepBudgetExceeded
 from .taylor_control import DEFAULT_MAX_STEPS, local_eps, next_term, step_length
 
 MAX_ORDER = 24
+_BISECTIONS = 200     # halvings of the surface search (each halves an interval; rounding ends it first)
 
 
 def two_body_coefficients(r, v, mu, a_ext, orders: int, powers=(-1.5,)):
@@ -81,34 +82,101 @@ class TaylorOrbit:
         self.n_steps = 0
         self.orders = 0
         self.last = None            # (t, h, position coefficients) of the last step
+        self.segments = []          # the steps of the last advance
 
     def set_acceleration(self, a_ext):
         self.a_ext = tuple(float(x) for x in a_ext)
 
     def get_state(self) -> dict:
         return {"t": self.t, "r": list(self.r), "v": list(self.v), "a_ext": list(self.a_ext),
-                "n_steps": self.n_steps, "orders": self.orders}
+                "n_steps": self.n_steps, "orders": self.orders,
+                # the steps of the last advance: what state_at interpolates
+                "segments": [[t, h, [list(c) for c in R]] for t, h, R in self.segments],
+                "last": None if self.last is None else
+                [self.last[0], self.last[1], [list(c) for c in self.last[2]]]}
 
     def set_state(self, s: dict):
         self.t = float(s["t"])
         self.r, self.v = tuple(map(float, s["r"])), tuple(map(float, s["v"]))
         self.a_ext = tuple(map(float, s["a_ext"]))
         self.n_steps, self.orders = int(s["n_steps"]), int(s["orders"])
-        self.last = None
 
-    def advance(self, t_end: float, max_steps: int | None = None) -> int:
+        def segment(x):
+            return float(x[0]), float(x[1]), [tuple(map(float, c)) for c in x[2]]
+        self.segments = [segment(x) for x in s["segments"]]
+        self.last = None if s["last"] is None else segment(s["last"])
+
+    def advance(self, t_end: float, max_steps: int | None = None, r_surface: float | None = None):
+        """Steps to exactly t_end, or to the first time |r| = r_surface (a sphere the orbit must
+        not enter: the Earth) if that comes first; returns that time, or None. The steps taken
+        are kept (``segments``) until the next advance, so :meth:`state_at` gives (r, v) at any
+        time they covered (the gravity-gradient torque's attitude steps ask for it)."""
         budget = DEFAULT_MAX_STEPS if max_steps is None else max_steps
         taken = 0
+        self.segments = []
         while self.t < t_end:
             if taken >= budget:
                 raise StepBudgetExceeded(f"{budget} orbit steps reached only t = {self.t!r} s of "
-                                 f"t = {t_end!r} s", self.t)
+                                         f"t = {t_end!r} s", self.t)
             H = t_end - self.t
             h = self.step(H)
             taken += 1
+            self.segments.append(self.last)
             if h >= H * (1.0 - 1e-12):
                 self.t = t_end
-        return taken
+            if r_surface is not None:
+                t_hit = self._surface_crossing(r_surface)
+                if t_hit is not None:
+                    self.r, self.v = self.state_at(t_hit)
+                    self.t = t_hit
+                    return t_hit
+        return None
+
+    def steps_estimate(self, t_end: float) -> float:
+        """About how many steps advance(t_end) takes: a step of at most MAX_ORDER covers ~1/5 of
+        an orbit radian (its coefficients fall like the orbit rate |r x v| / |r|^2)."""
+        span = t_end - self.t
+        if not span > 0.0:
+            return 0.0
+        (x0, x1, x2), (y0, y1, y2) = self.r, self.v
+        s0 = x0 * x0 + x1 * x1 + x2 * x2
+        rate = math.sqrt((x1 * y2 - x2 * y1) ** 2 + (x2 * y0 - x0 * y2) ** 2
+                         + (x0 * y1 - x1 * y0) ** 2) / s0
+        a = math.sqrt(sum(x * x for x in self.a_ext))
+        rate = max(rate, math.sqrt(a / math.sqrt(s0)), math.sqrt(self.mu / (s0 * math.sqrt(s0))))
+        return float(math.ceil(span * rate * 5.0))
+
+    def _surface_crossing(self, r_surface: float):
+        """The first time in the last step at which |r| = r_surface, or None: the step's end
+        inside, or the step's closest approach (r . v turns from < 0 to > 0) inside; bisection
+        on the step's polynomial, at most _BISECTIONS halvings."""
+        t0, h, _ = self.last
+        r1, v1 = self.state_at(t0 + h)
+        rs2 = r_surface * r_surface
+        if _dot(r1, r1) <= rs2:
+            hi = t0 + h
+        else:
+            r0, v0 = self.state_at(t0)
+            if not _dot(r0, v0) < 0.0 < _dot(r1, v1):
+                return None
+            lo, hi = t0, t0 + h           # the closest approach: where r . v changes sign
+            for _ in range(_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                rm, vm = self.state_at(mid)
+                lo, hi = (mid, hi) if _dot(rm, vm) < 0.0 else (lo, mid)
+                if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+                    break
+            rm, _ = self.state_at(hi)
+            if _dot(rm, rm) > rs2:
+                return None
+        lo = t0                           # |r| > r_surface at lo, <= at hi
+        for _ in range(_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            rm, _ = self.state_at(mid)
+            lo, hi = (mid, hi) if _dot(rm, rm) > rs2 else (lo, mid)
+            if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+                break
+        return hi
 
     def _series(self, H):
         """Position coefficients up to the order the step needs (see taylor_control), and the
@@ -173,18 +241,28 @@ class TaylorOrbit:
         return h
 
     def state_at(self, t: float):
-        """(r, v) at t within the last step, from its series."""
-        t0, h, R = self.last
+        """(r, v) at t within the steps of the last advance (or the last step), from their series."""
+        segments = self.segments or ([self.last] if self.last is not None else [])
+        if not segments or t == self.t:
+            if t == self.t:
+                return self.r, self.v
+            raise ValueError(f"t = {t!r}: no orbit step covers it")
+        i = len(segments) - 1
+        while i > 0 and t < segments[i][0]:
+            i -= 1
+        t0, _, R = segments[i]
         s = t - t0
-        x = [0.0] * 3
-        y = [0.0] * 3
+        x0 = x1 = x2 = y0 = y1 = y2 = 0.0
         for k in range(len(R) - 1, -1, -1):
-            c = R[k]
-            for i in range(3):
-                x[i] = x[i] * s + c[i]
-                if k >= 1:
-                    y[i] = y[i] * s + k * c[i]
-        return tuple(x), tuple(y)
+            c0, c1, c2 = R[k]
+            x0, x1, x2 = x0 * s + c0, x1 * s + c1, x2 * s + c2
+            if k >= 1:
+                y0, y1, y2 = y0 * s + k * c0, y1 * s + k * c1, y2 * s + k * c2
+        return (x0, x1, x2), (y0, y1, y2)
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 class KeplerDense:

@@ -14,9 +14,12 @@ torque: Hughes, *Spacecraft Attitude Dynamics*, 1986, sec. 8.1, eq. 8.1.11.
 The point-mass orbit does not feel the attitude (the gravity-gradient force on
 a 0.5 m body is ~1e-13 of the central force), so translation and rotation are
 integrated as two sub-problems that share only the torque's dependence on r:
-the orbit is a Kepler arc (``core.orbit``), the attitude one of the schemes of
-``core.attitude``, chosen in one place (:meth:`SatelliteDynamics._scheme`); with a
-force or ``integrator = 1`` one Lie-group RK integrates all 18 states.
+the orbit is a Kepler arc (``core.orbit``) or, while a force acts, Taylor steps
+under the force held over the communication step (``core.orbit_step``); the
+attitude one of the schemes of ``core.attitude``, chosen in one place
+(:meth:`SatelliteDynamics._scheme`). A torque input touches only the attitude:
+the Kepler arc and its dense output continue. With ``integrator = 1`` one
+Lie-group RK integrates all 18 states.
 """
 from __future__ import annotations
 
@@ -26,17 +29,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import inertia
-from .attitude import FreePrecession, GravityGradientPrecession, LieGroupRK
+from .attitude import FreePrecession, GravityGradientPrecession, LieGroupRK, TaylorScheme
 from .dense import ExactSampler
 from .integrators import LieDP45, check_step_budget, kepler_flow
 from .layout import Blocks
 from .orbit import KeplerArc
+from .orbit_step import TaylorOrbit
 from .so3 import cross, quat_to_rot9
 
 SCHEME_SPLIT = 0     # exact flows where they exist (Kepler orbit, torque-free axisymmetric
                      # attitude), the gravity gradient on an axisymmetric body by collocation in
-                     # the interaction picture (core.gravity_gradient), DP5(4)-RKMK otherwise
+                     # the interaction picture (core.gravity_gradient), Taylor series otherwise
+                     # (the attitude under torques, any inertia; the orbit under a force)
 SCHEME_COUPLED = 1   # one DP5(4)-RKMK on all 18 states (the general, plain scheme)
+
+# communication steps shorter than this take the gravity gradient on an axisymmetric body by
+# Taylor series, longer ones by the interaction-picture collocation: per step the series cost
+# less up to ~0.5 s (measured: 0.2x the collocation at 1 ms, 0.5x at 0.1 s, 1.2x at 1 s)
+GG_TAYLOR_MAX_STEP = 0.5
 
 # two principal moments closer than this (relative) make the body axisymmetric for the exact
 # flow; the neglected asymmetry then changes the attitude by < 1e-9 rad over a day at 3 rad/s
@@ -112,9 +122,13 @@ class SatelliteDynamics:
         I = inertia.principal_moments(self.J)
         self.axisymmetric = bool(min(I[1] - I[0], I[2] - I[1]) <= _AXISYMMETRY_RTOL * I[2])
         # the attitude scheme in use (core.attitude), None: choose anew
-        self._attitude: FreePrecession | GravityGradientPrecession | LieGroupRK | None = None
+        self._attitude: FreePrecession | GravityGradientPrecession | TaylorScheme | None = None
         self.F_ext = np.zeros(3)
         self.tau_ext = np.zeros(3)
+        self._F, self._tau = [0.0] * 3, [0.0] * 3     # the same loads as plain floats
+        self._forced: TaylorOrbit | None = None      # the orbit while a force acts
+        self._key = None                             # (free precession, arc): exact_flow_key
+        self._span = math.inf                        # the length of the last advance
         self.impacted = False
         self.t_impact = 0.0
         self.t = float(t0)
@@ -167,18 +181,36 @@ class SatelliteDynamics:
     # --- the choice of scheme: the one place ---------------------------------------------------
     COUPLED = "coupled"
 
-    def _scheme(self):
-        """The scheme of the next advance: COUPLED (one Lie-group RK on all 18 states: the user
-        asked for it, or a force acts), else the attitude scheme class of core.attitude."""
-        if self.scheme == SCHEME_COUPLED or bool(np.any(self.F_ext != 0.0)):
+    def _scheme(self, t_end: float | None = None):
+        """The attitude scheme of the advance to t_end (None: of the last step's length):
+        COUPLED (one Lie-group RK on all 18 states: the user asked for it), else the scheme
+        class of core.attitude: the exact torque-free flow of an axisymmetric body; the gravity
+        gradient alone on an axisymmetric body along a Kepler arc at communication steps of
+        GG_TAYLOR_MAX_STEP and longer (core.gravity_gradient); Taylor series otherwise (a torque
+        input, a body without symmetry, the gravity gradient under a force or a torque or at
+        shorter steps)."""
+        if self.scheme == SCHEME_COUPLED:
             return self.COUPLED
-        if self.scheme == SCHEME_SPLIT and self.axisymmetric and not np.any(self.tau_ext != 0.0):
+        if self.axisymmetric and not any(self._tau):
             if self.isotropic or not self.p.gravity_gradient:
                 return FreePrecession           # torque-free: the exact flow
-            # the gravity gradient is the only torque: the free precession is exact and only
-            # the torque's effect is integrated (core.gravity_gradient)
-            return GravityGradientPrecession
-        return LieGroupRK
+            if self._forced is None:
+                span = self._span if t_end is None else t_end - self.t
+                if span >= GG_TAYLOR_MAX_STEP:
+                    # the gravity gradient is the only torque: the free precession is exact
+                    # and only the torque's effect is integrated (core.gravity_gradient)
+                    return GravityGradientPrecession
+        return TaylorScheme
+
+    def _a_ext(self) -> list:
+        m = self._m_total
+        return [f / m for f in self._F]
+
+    def _orbit_state(self, t: float):
+        """(r, v) at t as plain floats: the forced orbit's steps, or the Kepler arc's dense
+        output (the gravity gradient needs r(t) only to interpolation accuracy)."""
+        forced = self._forced
+        return forced.state_at(t) if forced is not None else self.orbit.state(t)
 
     def _r_min(self) -> float:
         """Closest approach of the orbit (bounds the gravity-gradient torque)."""
@@ -194,8 +226,13 @@ class SatelliteDynamics:
                 self._attitude = GravityGradientPrecession(rot, self.J, self.mu, self.orbit.positions,
                                                            self._r_min())
             else:
-                self._attitude = LieGroupRK(rot)
+                self._attitude = self._taylor()
         return self._attitude
+
+    def _taylor(self) -> TaylorScheme:
+        return TaylorScheme(self._rot, self.J, self.tol, self._tau,
+                            self.p.gravity_gradient and not self.isotropic, self._orbit_state,
+                            self.mu, self._a_ext())
 
     @property
     def _gg(self):
@@ -204,30 +241,74 @@ class SatelliteDynamics:
         return a.gg if isinstance(a, GravityGradientPrecession) else None
 
     # --- stepping ---------------------------------------------------------------------------
+    @property
+    def loads(self) -> tuple[list, list]:
+        """(F_ext, tau_ext) as plain lists of floats."""
+        return self._F, self._tau
+
     def set_loads(self, F_ext, tau_ext):
-        F_ext = np.asarray(F_ext, dtype=float)
-        tau_ext = np.asarray(tau_ext, dtype=float)
-        if not (np.array_equal(F_ext, self.F_ext) and np.array_equal(tau_ext, self.tau_ext)):
-            self.F_ext, self.tau_ext = F_ext.copy(), tau_ext.copy()
+        """New inputs, held until the next call. Each touches only what it acts on: a torque
+        the attitude (a Taylor series continues from the current state: nothing restarts; the
+        orbit's Kepler arc and its dense output continue), a force the orbit (Taylor steps
+        from the current state while it is non-zero, a new Kepler arc when it ends)."""
+        F = [float(x) for x in F_ext]
+        tau = [float(x) for x in tau_ext]
+        if F == self._F and tau == self._tau:
+            return
+        self._F, self._tau = F, tau
+        self.F_ext, self.tau_ext = np.array(F), np.array(tau)
+        if self.scheme == SCHEME_COUPLED:
             self._rot.invalidate()
-            self._attitude = None  # a scheme restarts from the state where the loads change
             if self._all is not None:
                 self._all.invalidate()
+            return
+        a_ext = self._a_ext()
+        if any(F):
+            if self._forced is None:
+                self._forced = TaylorOrbit(self.mu, self.t, self.r.tolist(), self.v.tolist(), self.tol,
+                                           a_ext)
+            else:
+                self._forced.set_acceleration(a_ext)
+        elif self._forced is not None:
+            self._forced = None
+            self.orbit = KeplerArc(self.mu, self.t, self.r, self.v)
+        kind, current = self._scheme(), self._attitude
+        if isinstance(current, TaylorScheme) and kind is TaylorScheme:
+            current.set_loads(tau, a_ext)       # the series continues from the current state
+        elif not (isinstance(current, FreePrecession) and kind is FreePrecession):
+            # a scheme restarts from the state where the loads change (the free precession
+            # does not depend on the orbit: it continues)
+            self._rot.invalidate()
+            self._attitude = None
 
     def advance(self, t_end: float) -> bool:
         """Advance to ``t_end``; False if the satellite hit the Earth first (state frozen there)."""
         if self.impacted or t_end <= self.t:
             return not self.impacted
         if self.max_steps is not None:
-            check_step_budget(self.steps_estimate(t_end), self.max_steps, self.t, t_end - self.t,
-                              float(np.linalg.norm(self._rot.x)), self.tol)
-        kind = self._scheme()
+            estimate = self.steps_estimate(t_end)
+            if estimate > self.max_steps:
+                check_step_budget(estimate, self.max_steps, self.t, t_end - self.t,
+                                  float(np.linalg.norm(self._rot.x)), self.tol)
+        kind = self._scheme(t_end)
+        self._span = t_end - self.t
         if kind is self.COUPLED:
             return self._advance_coupled(t_end)
-        t_hit = self.orbit.first_impact(self.t, t_end, self.p.R_earth, self.r, self.v)
+        forced = self._forced
+        if forced is not None:
+            # the orbit first (it does not depend on the attitude), then the attitude along it
+            t_hit = forced.advance(t_end, self.max_steps, self.p.R_earth)
+        else:
+            t_hit = self.orbit.first_impact(self.t, t_end, self.p.R_earth, self.r, self.v)
         t_stop = t_end if t_hit is None else t_hit
         self._propagator(kind).advance(t_stop, self.max_steps)
-        self.r, self.v = self.orbit.at(t_stop)
+        if forced is not None:
+            r, v = forced.r, forced.v
+        elif kind is TaylorScheme:
+            r, v = self.orbit.state(t_stop)     # the arc's dense output: no Kepler solve per step
+        else:
+            r, v = self.orbit.at(t_stop)
+        self.r, self.v = np.array(r), np.array(v)
         self.t = t_stop
         if t_hit is not None:
             self._mark_impact(t_hit)
@@ -237,18 +318,19 @@ class SatelliteDynamics:
         """About how many internal steps advance(t_end) takes (0 where exact flows apply)."""
         if self.impacted or t_end <= self.t:
             return 0.0
-        kind = self._scheme()
+        kind = self._scheme(t_end)
         if kind is self.COUPLED:
             integ = self._all if self._all is not None and self._all.t == self.t else self._rot
             return integ.steps_estimate(t_end - self.t, LieGroupRK(self._rot).h_hint())
+        orbit = 0.0 if self._forced is None else self._forced.steps_estimate(t_end)
         if isinstance(self._attitude, kind):
-            return self._attitude.steps_estimate(t_end)
+            return max(orbit, self._attitude.steps_estimate(t_end))
         if kind is FreePrecession:
-            return 0.0
+            return orbit
         if kind is GravityGradientPrecession:
             return GravityGradientPrecession.estimate(self.J, self.omega, self.mu, self._r_min(),
                                                       t_end - self.t)
-        return LieGroupRK(self._rot).steps_estimate(t_end)
+        return max(orbit, self._taylor().steps_estimate(t_end))
 
     def _make_coupled(self, t, x, q) -> LieDP45:
         return LieDP45(self._rhs_all, lambda x: x[6:9], self._scale_all, self.tol, t, x, q)
@@ -268,7 +350,6 @@ class SatelliteDynamics:
         # hand the attitude back so both schemes continue from one state
         rot.t, rot.x, rot.q, rot.h = self.t, x[6:9].copy(), self._all.q.copy(), self._all.h
         rot.invalidate()
-        self._attitude = None
         self.orbit = KeplerArc(self.mu, self.t, self.r, self.v)
         if not ok:
             self._mark_impact(self.t)
@@ -297,7 +378,9 @@ class SatelliteDynamics:
             "epoch": epoch, "epoch_rp": epoch_rp,
             "free": a.get_state() if isinstance(a, FreePrecession) else None,
             "gg": a.get_state() if isinstance(a, GravityGradientPrecession) else None,
-            "rk": isinstance(a, LieGroupRK),
+            "taylor": a.get_state() if isinstance(a, TaylorScheme) else None,
+            "forced": None if self._forced is None else self._forced.get_state(),
+            "span": None if math.isinf(self._span) else self._span,
             "rot": self._rot.get_state(),
             "all": None if self._all is None else self._all.get_state(),
         }
@@ -318,16 +401,24 @@ class SatelliteDynamics:
         self.t = float(s["t"])
         self.r, self.v = np.array(s["r"], dtype=float), np.array(s["v"], dtype=float)
         self.F_ext, self.tau_ext = np.array(s["F_ext"], dtype=float), np.array(s["tau_ext"], dtype=float)
+        self._F, self._tau = self.F_ext.tolist(), self.tau_ext.tolist()
         self.impacted, self.t_impact = bool(s["impacted"]), float(s["t_impact"])
         self.orbit = KeplerArc.from_state(self.mu, s["epoch"], s["epoch_rp"])
+        self._span = math.inf if s["span"] is None else float(s["span"])
+        self._forced = None
+        if s["forced"] is not None:
+            self._forced = TaylorOrbit(self.mu, 0.0, self.r.tolist(), self.v.tolist(), self.tol)
+            self._forced.set_state(s["forced"])
         rot = self._rot
+        rot.set_state(s["rot"])
         if s["free"] is not None:
             self._attitude = FreePrecession.from_state(rot, s["free"])
         elif s["gg"] is not None:
             self._attitude = GravityGradientPrecession.from_state(rot, s["gg"], self.orbit.positions)
+        elif s["taylor"] is not None:
+            self._attitude = self._taylor().set_state(s["taylor"])
         else:
-            self._attitude = LieGroupRK(rot) if s["rk"] else None
-        rot.set_state(s["rot"])
+            self._attitude = None
         a = s["all"]
         if a is None:
             self._all = None
@@ -383,12 +474,18 @@ class SatelliteDynamics:
         """An object that identifies the exact flows in use, or None when the next step is not
         a pure evaluation of them (RK scheme, loads, gravity gradient, impact possible)."""
         free = self._attitude
-        if not isinstance(free, FreePrecession) or self.impacted or self.scheme != SCHEME_SPLIT:
+        if (not isinstance(free, FreePrecession) or self.impacted or self.scheme != SCHEME_SPLIT
+                or self._forced is not None):
             return None
         rp = self.orbit.rp
         if rp is None or not rp > self.p.R_earth * (1.0 + 1e-12):
             return None
-        return free
+        # one key object while both the precession and the arc stay (a force that ends starts
+        # a new arc under the same precession)
+        key = self._key
+        if key is None or key[0] is not free or key[1] is not self.orbit:
+            key = self._key = (free, self.orbit)
+        return key
 
     def exact_sampler(self):
         """The ExactSampler (core.dense) of the flows named by exact_flow_key(): sample(t)

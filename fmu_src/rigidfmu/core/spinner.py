@@ -28,8 +28,10 @@ from .integrators import LieDP45, check_step_budget
 from .layout import Blocks
 from .lagrange_flow import DegenerateTop, flow_from_state
 from .so3 import cross, quat_to_rot, quat_to_rot9, rot9_to_quat, rot_to_quat
+from .attitude import TaylorScheme
 
-SCHEME_EXACT = 0     # the exact Lagrange-top flow where it applies, DP5(4)-RKMK otherwise
+SCHEME_EXACT = 0     # the exact Lagrange-top flow where it applies, Taylor series otherwise
+                     # (a torque input, a disk without symmetry: core.taylor_attitude)
 SCHEME_RK = 1        # DP5(4)-RKMK throughout (the general, plain scheme)
 TWO_PI = 2.0 * math.pi
 
@@ -91,6 +93,7 @@ class SpinnerDynamics:
         self.p = p
         self.scheme = scheme
         self._flow = None          # the exact flow in use, False if it does not apply here
+        self._taylor: TaylorScheme | None = None   # the Taylor steps in use (heavy-top mode)
         self._flow_epoch = None    # (t, R, omega, psi) the flow was built from
         self.tol = tol
         self.J = p.J_o
@@ -100,6 +103,7 @@ class SpinnerDynamics:
         self._symmetric = J00 == J11 and J01 == 0.0 and J02 == 0.0 and J12 == 0.0   # about the rod
         self.mgL = p.m * p.g * p.L
         self.tau_ext = np.zeros(3)
+        self._tau = [0.0, 0.0, 0.0]        # tau_ext as plain floats
         R0 = euler_zxz_to_rot(psi0, theta0)
         w0 = initial_body_rate(theta0, omega0, thetadot0, psidot0)
         self._scale_floor = max(abs(omega0), math.sqrt(self.mgL / max(self.J[0, 0], 1e-300)), 1e-3)
@@ -118,11 +122,20 @@ class SpinnerDynamics:
         return np.full(3, self._scale_floor)
 
     def set_torque(self, tau_ext):
-        tau_ext = np.asarray(tau_ext, dtype=float)
-        if not np.array_equal(tau_ext, self.tau_ext):
-            self.tau_ext = tau_ext.copy()
+        tau = [float(x) for x in tau_ext]
+        if tau != self._tau:
+            self._tau = tau
+            self.tau_ext = np.array(tau)
             self._rot.invalidate()
             self._flow = None      # a new epoch: the exact flow restarts from the current state
+            if self._taylor is not None:
+                self._taylor.set_loads(tau)     # the Taylor series continues: nothing restarts
+
+    def _psi_step(self):
+        # after every internal step: between two of them psi moves far less than pi
+        w, x, y, z = self._taylor.body.q
+        psi_wrapped = math.atan2(2.0 * (x * z + w * y), -2.0 * (y * z - w * x))   # of the axis R e3
+        self.psi += math.remainder(psi_wrapped - self.psi, TWO_PI)
 
     def _unwrap_psi(self):
         # called at every internal step: between two of them psi moves far less than pi
@@ -134,7 +147,7 @@ class SpinnerDynamics:
         (built when first needed, then evaluated from that epoch) if the exact solution
         applies: integrator 0, no applied torque, gravity, a mass distribution symmetric about
         the rod, not degenerate; None: the Lie-group RK (``_rot``) integrates."""
-        if self.scheme != SCHEME_EXACT or not self._symmetric or np.any(self.tau_ext != 0.0):
+        if self.scheme != SCHEME_EXACT or not self._symmetric or any(self._tau):
             self._flow = None
             return None
         if self._flow is None:
@@ -151,28 +164,54 @@ class SpinnerDynamics:
         except DegenerateTop:
             return False
 
-    def advance(self, t_end: float):
+    def _scheme(self):
+        """The choice of scheme, in one place: the exact flow (see _exact_flow), else the
+        Lie-group RK (``_rot``) if ``integrator = 1`` asks for it, else Taylor series of the
+        heavy top (core.taylor_attitude: gravity, the torque held per communication step, any
+        J_o), continued across torque changes. Returns the flow, "rk" or the TaylorScheme."""
         flow = self._exact_flow()
-        if flow is not None and t_end > self.t:
-            R, omega, psi = flow.state(t_end)
+        if flow is not None:
+            self._taylor = None
+            return flow
+        if self.scheme == SCHEME_RK:
+            return "rk"
+        if self._taylor is None:
+            self._taylor = TaylorScheme(self._rot, self.J, self.tol, self._tau, mgL=self.mgL,
+                                        omega_floor=self._scale_floor)
+        return self._taylor
+
+    def advance(self, t_end: float):
+        if not t_end > self.t:
+            return
+        scheme = self._scheme()
+        if not isinstance(scheme, TaylorScheme) and scheme != "rk":
+            R, omega, psi = scheme.state(t_end)
             rot = self._rot
             rot.t, rot.x, rot.q = t_end, np.array(omega), np.array(rot9_to_quat(R[0] + R[1] + R[2]))
             rot.invalidate()
             self.psi, self.t = psi, t_end
             return
-        if self.max_steps is not None and t_end > self.t:
+        if self.max_steps is not None:
             check_step_budget(self.steps_estimate(t_end), self.max_steps, self.t, t_end - self.t,
                               float(np.linalg.norm(self._rot.x)), self.tol)
-        self._rot.advance(t_end, 0.05 / self._scale_floor, on_step=self._unwrap_psi,
-                          max_steps=self.max_steps)
-        self._unwrap_psi()
+        if scheme == "rk":
+            self._rot.advance(t_end, 0.05 / self._scale_floor, on_step=self._unwrap_psi,
+                              max_steps=self.max_steps)
+            self._unwrap_psi()
+        else:
+            scheme.advance(t_end, self.max_steps, self._psi_step)
         self.t = self._rot.t
 
     def steps_estimate(self, t_end: float) -> float:
         """About how many internal steps advance(t_end) takes."""
         if t_end <= self.t:
             return 0.0
-        return self._rot.steps_estimate(t_end - self.t, 0.05 / self._scale_floor)
+        scheme = self._scheme()
+        if isinstance(scheme, TaylorScheme):
+            return scheme.steps_estimate(t_end)
+        if scheme == "rk":
+            return self._rot.steps_estimate(t_end - self.t, 0.05 / self._scale_floor)
+        return 0.0
 
     # --- snapshot (FMU state): what changes while integrating, plus what the constructor needs
     def get_state(self) -> dict:
@@ -185,6 +224,7 @@ class SpinnerDynamics:
                     "degenerate": self._flow is False, "t": self._flow_epoch[0],
                     "R": self._flow_epoch[1], "omega": self._flow_epoch[2],
                     "psi": self._flow_epoch[3]},
+                "taylor": None if self._taylor is None else self._taylor.get_state(),
                 "rot": self._rot.get_state()}
 
     @classmethod
@@ -201,6 +241,7 @@ class SpinnerDynamics:
         self._scale_floor = float(s["scale_floor"])
         self.t, self.psi = float(s["t"]), float(s["psi"])
         self.tau_ext = np.array(s["tau_ext"], dtype=float)
+        self._tau = self.tau_ext.tolist()
         f = s["flow"]
         if f is None:
             self._flow, self._flow_epoch = None, None
@@ -211,6 +252,10 @@ class SpinnerDynamics:
             if self._flow is not False and f["degenerate"]:
                 raise ValueError("FMU state: the exact flow was degenerate when saved")
         self._rot.set_state(s["rot"])
+        self._taylor = None
+        if s["taylor"] is not None:
+            self._taylor = TaylorScheme(self._rot, self.J, self.tol, self._tau, mgL=self.mgL,
+                                        omega_floor=self._scale_floor).set_state(s["taylor"])
 
     @property
     def q(self):

@@ -134,6 +134,23 @@ class TableLifecycle:
 
     # --- checks ---------------------------------------------------------------------------
     def _check(self, causalities):
+        # fast path (a master may set the inputs every step): where every row is a Real whose
+        # only limit is being finite, a finite sum of all values passes them all at once
+        cache = self.__dict__.setdefault("_finite_only_cache", {})
+        names = cache.get(causalities, False)
+        if names is False:
+            rows = [var for _, var, _, _ in self._rows_of(causalities)]
+            names = cache[causalities] = (
+                list(dict.fromkeys(v.name for v in rows))
+                if rows and all(v.type == "Real" and v.min is None and v.max is None and v.allowed is None
+                                for v in rows) else None)
+        if names is not None:
+            total = 0.0
+            for name in names:
+                value = getattr(self, name)
+                total += value if isinstance(value, float) else sum(value.tolist())
+            if math.isfinite(total):
+                return
         for scalar, var, value in self.scalar_values(causalities):
             try:
                 var.check(scalar, value)
@@ -273,7 +290,12 @@ class TableLifecycle:
                 self._catch_up()         # the old inputs held until now
                 self.apply_inputs()
             self._inputs_dirty = False
-        t_end = self.time + step_size
+        # the master's clock, not a sum of step sizes: doStep(k h, h) then ends at (k + 1) h to
+        # rounding instead of drifting by the rounding of k additions (1e-10 s after 1e5 steps
+        # of 1 ms, which a top spinning at 12 rad/s turns into 1e-9 rad)
+        t_end = current_time + step_size
+        if not t_end > self.time:
+            t_end = self.time + step_size
         out = self._dense_values(t_end, step_size)
         if out is None:
             self._catch_up()

@@ -131,7 +131,8 @@ class SatelliteModel:
 
     def inputs_differ(self) -> bool:
         d = self.dyn
-        return not (np.array_equal(self.F_ext, d.F_ext) and np.array_equal(self.tau_ext, d.tau_ext))
+        # plain lists: cheaper than numpy comparisons on 3-vectors (a master may set every step)
+        return self.F_ext.tolist() != d.loads[0] or self.tau_ext.tolist() != d.loads[1]
 
     def apply_inputs(self):
         self.dyn.set_loads(self.F_ext, self.tau_ext)

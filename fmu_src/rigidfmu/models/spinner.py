@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 from ..core import inertia
 from ..core.so3 import rot9_orthogonality_error, rot9_to_quat
@@ -97,7 +96,7 @@ class SpinnerModel:
         self.omega_sleep = sleeping_top_threshold(I1, J[2, 2], p.m, p.g, p.L)
 
     def inputs_differ(self) -> bool:
-        return not np.array_equal(self.tau_ext, self.dyn.tau_ext)
+        return self.tau_ext.tolist() != self.dyn.tau_ext.tolist()     # plain lists: cheaper
 
     def apply_inputs(self):
         self.dyn.set_torque(self.tau_ext)
