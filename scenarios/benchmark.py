@@ -1,13 +1,18 @@
 """Speed and accuracy benchmark of the FMUs, measured side by side in one process.
 
-    python3 dev.py bench            (all targets, a few minutes)
-    python3 dev.py bench --quick    (smaller counts, for a look)
+    python3 dev.py bench            (all targets; the peers' 5000 s satellite runs take long)
+    python3 dev.py bench --quick    (smaller counts and horizons / 10, for a look)
+    python3 dev.py bench --only cosim peers     (issues 15 and 17 only)
 
 It builds what it needs (our FMUs and trivial pythonfmu FMUs with the same
 number of outputs), interleaves the things it compares, repeats each
 measurement, prints medians, ratios and a PASS/FAIL verdict per target, and
 writes everything to ``results/benchmark.json``. CI does not run it; no test
-times anything. Reference integrations use scipy's solve_ivp(DOP853).
+times anything. Reference integrations use scipy's solve_ivp(DOP853). The
+co-simulation costs (issue 15: inputs set every step, against a trivial FMU
+with as many outputs and input sets) and the peers (issue 17: Basilisk and
+MuJoCo, the optional ``peers`` extra that ``dev.py bench`` installs; a peer
+that is not installed is skipped with a note) come from scenarios/peer_table.py.
 """
 from __future__ import annotations
 
@@ -75,6 +80,8 @@ def build(dest: Path) -> dict:
     subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
     fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
     fmus.update({f"Trivial{n}": dest / f"Trivial{n}.fmu" for n in output_counts})
+    from scenarios import peer_table     # here: it imports this module
+    fmus.update(peer_table.build_trivial_inputs(dest))
     return fmus
 
 
@@ -331,10 +338,13 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "benchmark.json")
     parser.add_argument("--only", nargs="*", default=None,
-                        help="subset of: coupling long_horizon spinner memory growth sweep")
+                        help="subset of: coupling long_horizon spinner memory growth sweep cosim peers")
+    parser.add_argument("--satellite-horizon", type=float, default=None,
+                        help="simulated time of the peers' satellite cases (default 5000 s, --quick 500 s)")
     args = parser.parse_args(argv)
     q = args.quick
-    wanted = set(args.only or ["coupling", "long_horizon", "spinner", "memory", "growth", "sweep"])
+    wanted = set(args.only or ["coupling", "long_horizon", "spinner", "memory", "growth", "sweep",
+                               "cosim", "peers"])
     results = dict(machine=dict(platform=platform.platform(), python=sys.version.split()[0],
                                 cpus=os.cpu_count(), date=time.strftime("%Y-%m-%d %H:%M")))
     with tempfile.TemporaryDirectory(prefix="bench_") as tmp:
@@ -363,13 +373,27 @@ def main(argv=None) -> int:
                 r.update(target=1.7, passed=r["speedup"] >= 1.7)    # issue 8: 2 workers vs 1
             except (ImportError, AttributeError) as exc:
                 results["sweep"] = dict(skipped=str(exc))
+        from scenarios import peer_table, peers
+        if "cosim" in wanted:
+            print("7. co-simulation: inputs set every step (issue 15) ...", flush=True)
+            rows = peer_table.table_cosim(fmus, 1 if q else 3, q)
+            results["cosim"] = dict(rows=rows, passed=all(r["passed"] for r in rows if "passed" in r))
+        if "peers" in wanted:
+            have = peers.available()
+            print(f"8. the peers (issue 17), installed: {have} ...", flush=True)
+            rows = peer_table.table_peers(fmus, 1 if q else 3, q, args.satellite_horizon)
+            results["peers"] = dict(rows=rows, available=have,
+                                    passed=all(r["passed"] for r in rows if "passed" in r))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2, default=float))
     print()
-    for key in ("coupling", "long_horizon", "spinner", "memory", "growth", "sweep"):
+    for key in ("coupling", "long_horizon", "spinner", "memory", "growth", "sweep", "cosim", "peers"):
         if key in results:
             print(f"{key:>13}: {verdict(key, results[key])}")
-            print(textwrap.indent(json.dumps(results[key], indent=1, default=float)[:2000], "    "))
+            if key not in ("cosim", "peers"):
+                print(textwrap.indent(json.dumps(results[key], indent=1, default=float)[:2000], "    "))
+    from scenarios import peer_table
+    peer_table.print_tables({k: results[k]["rows"] for k in ("cosim", "peers") if k in results})
     print(f"\nwritten: {args.out}")
     return 0
 

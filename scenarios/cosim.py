@@ -28,6 +28,13 @@ first order but with a larger error constant.
 The run stops at ``stop_time`` or as soon as |omega| < ``omega_stop``. The
 result is a structured array with one row per communication point; ``tau[i]``
 of a row is the torque held from that row's time to the next one.
+
+The master sets an input only when its value changes (``Slave.update``: a saturated
+controller's torque stays the same) and reads only the outputs it uses (omega and
+T_rot of the Satellite, tau and saturated of the Detumbler). The FMUs do not rely on
+that: fmpy's ``simulate_fmu`` sets every input at every step, and an unchanged value
+costs them one comparison. ``main`` also reports the loop's wall time at h = 1 ms and
+10 ms (the rates real controllers run at).
 """
 from __future__ import annotations
 
@@ -55,6 +62,7 @@ ORDERINGS = ("gauss-seidel", "jacobi")
 OMEGA = [f"omega[{i}]" for i in (1, 2, 3)]
 TAU = [f"tau[{i}]" for i in (1, 2, 3)]
 TAU_EXT = [f"tau_ext[{i}]" for i in (1, 2, 3)]
+OMEGA_T_ROT = [*OMEGA, "T_rot"]
 FIELDS = ["time", *OMEGA, "omega_norm", *TAU, "T_rot", "saturated"]
 
 
@@ -110,9 +118,9 @@ def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float
         else:
             sat.inst.exitInitializationMode()
             omega_in = sat.get(OMEGA)                # omega(t0)
-            ctrl.set(OMEGA, omega_in)
+            ctrl.update(OMEGA, omega_in)
             ctrl.inst.exitInitializationMode()
-            sat.set(TAU_EXT, ctrl.get(TAU))          # law(omega(t0))
+            sat.update(TAU_EXT, ctrl.get(TAU))       # law(omega(t0))
         omega = sat.get(OMEGA)
         T_rot = sat.get(["T_rot"])[0]
         sat_vr = ctrl.vrs(["saturated"])
@@ -129,22 +137,23 @@ def run_cosim(satellite_fmu, detumbler_fmu, step: float = STEP, stop_time: float
             if omega_stop is not None and np.linalg.norm(omega) < omega_stop:
                 break
             if ordering == "gauss-seidel":
-                ctrl.set(OMEGA, omega_in)            # omega(t_k)
+                ctrl.update(OMEGA, omega_in)         # omega(t_k)
                 ctrl.inst.doStep(t, step)
                 tau, saturated = command()           # law(omega(t_k)), held over the step
-                sat.set(TAU_EXT, tau)
+                sat.update(TAU_EXT, tau)
                 sat.inst.doStep(t, step)
             else:                                    # Jacobi: outputs at t_k, then inputs, then steps
                 tau, saturated = command()           # from the controller's last input: omega(t_{k-1})
-                sat.set(TAU_EXT, tau)
-                ctrl.set(OMEGA, omega_in)
+                sat.update(TAU_EXT, tau)
+                ctrl.update(OMEGA, omega_in)
                 ctrl.inst.doStep(t, step)
                 sat.inst.doStep(t, step)
             record(t, omega, tau, saturated, T_rot)
-            omega = omega_in = sat.get(OMEGA)
-            T_rot = sat.get(["T_rot"])[0]
+            omega_T = sat.get(OMEGA_T_ROT)           # one getReal for what the master uses
+            omega = omega_in = omega_T[:3]
+            T_rot = omega_T[3]
         # the last communication point: the torque the controller commands for it (direct feedthrough)
-        ctrl.set(OMEGA, omega)
+        ctrl.update(OMEGA, omega)
         t_last = t0 + len(rows) * step
         record(t_last, omega, *command(), T_rot)
     except FMICallException as exc:
@@ -328,6 +337,8 @@ def main(argv=None) -> int:
     parser.add_argument("--step", type=float, default=STEP, help="communication step, s")
     parser.add_argument("--stop", type=float, default=STOP_TIME, help="stop time, s")
     parser.add_argument("--ordering", choices=ORDERINGS, default="gauss-seidel")
+    parser.add_argument("--wall-steps", type=float, nargs="*", default=[1e-3, 1e-2],
+                        help="also time the loop at these steps, s (default: 1 ms and 10 ms)")
     args = parser.parse_args(argv)
     fmus = args.fmus or harness.build(ROOT / "build", ("Satellite", "Detumbler"))
     wall = _time.perf_counter()
@@ -342,6 +353,15 @@ def main(argv=None) -> int:
           f"|omega| < {OMEGA_STOP:g} rad/s at t = {t_det:.4g} s, T_rot {res['T_rot'][0]:.4g} -> "
           f"{res['T_rot'][-1]:.3g} J (max step increase {max(dT.max(), 0.0):.1e} J), "
           f"{len(res) - 1} steps in {wall:.1f} s -> {csv}, {png}")
+    for h in args.wall_steps:
+        # the same loop at a controller's rate: what a detumbling study costs (issue 15)
+        wall = _time.perf_counter()
+        fine = run_cosim(fmus / "Satellite.fmu", fmus / "Detumbler.fmu", step=h,
+                         stop_time=round(args.stop / h) * h, ordering=args.ordering)
+        wall = _time.perf_counter() - wall
+        print(f"  h = {h:g} s: {len(fine) - 1} steps to |omega| < {OMEGA_STOP:g} rad/s at "
+              f"t = {detumble_time(fine):.4g} s in {wall:.2f} s wall "
+              f"({wall / max(len(fine) - 1, 1) * 1e6:.0f} us per macro step, both FMUs)")
     return 0
 
 

@@ -234,6 +234,17 @@ class Slave:
     def set(self, names, values):
         self.inst.setReal(self.vrs(names), [float(x) for x in values])
 
+    def update(self, names, values):
+        """Set Real inputs only if they differ from what this slave last set for those names
+        (a master's economy; the FMUs do not rely on it: fmpy's simulate_fmu sets every input
+        at every step, and a set of unchanged values costs them one comparison)."""
+        values = [float(x) for x in values]
+        key = tuple(names)
+        last = self.__dict__.setdefault("_last_set", {})
+        if last.get(key) != values:
+            self.inst.setReal(self.vrs(names), values)
+            last[key] = values
+
     def close(self):
         if self.inst is not None:
             try:

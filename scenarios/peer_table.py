@@ -2,7 +2,8 @@
 
     .venv/bin/python -m scenarios.peer_table [--quick] [--only peers cosim] [--out results/peers.json]
 
-Two tables, measured side by side in one run (the machine is shared: ratios, not single figures):
+(``python3 dev.py bench`` runs both tables too, next to the other targets.) Two tables, measured
+side by side in one run (the machine is shared: ratios, not single figures):
 
 1. Issue 17: every case of ``peers.SATELLITE_CASES`` / ``peers.SPINNER_CASES`` run as a user
    runs it (``fmpy.simulate_fmu`` through scenarios/harness.py, outputs every case.out_dt, wall
@@ -15,6 +16,9 @@ Two tables, measured side by side in one run (the machine is shared: ratios, not
    FMU2Slave, with the inputs set every step as a controller does, against a trivial pythonfmu
    FMU with as many Real outputs and as many inputs set every step the same way.
 
+Targets (PASS/FAIL in each row): issue 17 item 2 (``target``: the peer's wall time at equal
+accuracy over the FMU's) and issue 15 items 1-2 (``COSIM_TARGETS``: at most 3x the trivial FMU
+where an input is set every step or the gravity gradient is on, 1.2x torque-free at 1 ms).
 A peer that is not installed is skipped with a note (pip install -e .[peers]).
 """
 from __future__ import annotations
@@ -109,35 +113,35 @@ def _shorter(case, horizon):
     return replace(case, horizon=horizon)
 
 
-def table_peers(repeats: int, quick: bool, satellite_horizon: float | None = None) -> list:
+def table_peers(fmus: dict, repeats: int, quick: bool, satellite_horizon: float | None = None) -> list:
     have = peers.available()
     out = []
-    with tempfile.TemporaryDirectory(prefix="peers_") as tmp:
-        fmus = build_fmus(Path(tmp))
-        for case in peers.SATELLITE_CASES + peers.SPINNER_CASES:
-            satellite = isinstance(case, peers.SatelliteCase)
-            horizon = case.horizon / (10 if quick else 1)
-            if satellite and satellite_horizon is not None:
-                horizon = satellite_horizon
-            print(f"  {case.name} ({horizon:g} s, outputs every {case.out_dt:g} s)", flush=True)
-            fmu = fmus["Satellite" if satellite else "Spinner"]
-            run = fmu_run(fmu, case, repeats, horizon)
-            c = case if horizon == case.horizon else _shorter(case, horizon)
-            t_ref = np.array([0.0, horizon]) if satellite else run.t
-            ref = (peers.satellite_reference(c, t_ref) if satellite
-                   else peers.spinner_reference(c, t_ref))
-            err = peers.satellite_errors(run, ref) if satellite else peers.spinner_errors(run, ref, c)
-            print(f"      {'FMU':28} {run.wall_s:9.3f} s  " +
-                  "  ".join(f"{k} {v:.2e}" for k, v in err.items()), flush=True)
-            row = dict(case=case.name, horizon_s=horizon, out_dt=case.out_dt,
-                       reference=ref.settings["reference"], fmu=dict(wall_s=run.wall_s, walls=run.walls, **err))
-            peer = "basilisk" if satellite else "mujoco"
-            if not have[peer]:
-                row["peer"] = dict(skipped=f"{peer} is not installed (pip install -e .[peers])")
-            else:
-                row["peer"] = peer_ladder(case, _primary(case, err), repeats, horizon, ref)
-                row["ratio"] = row["peer"]["chosen"]["wall_s"] / run.wall_s
-            out.append(row)
+    for case in peers.SATELLITE_CASES + peers.SPINNER_CASES:
+        satellite = isinstance(case, peers.SatelliteCase)
+        horizon = case.horizon / (10 if quick else 1)
+        if satellite and satellite_horizon is not None:
+            horizon = satellite_horizon
+        print(f"  {case.name} ({horizon:g} s, outputs every {case.out_dt:g} s)", flush=True)
+        fmu = fmus["Satellite" if satellite else "Spinner"]
+        run = fmu_run(fmu, case, repeats, horizon)
+        c = case if horizon == case.horizon else _shorter(case, horizon)
+        t_ref = np.array([0.0, horizon]) if satellite else run.t
+        ref = (peers.satellite_reference(c, t_ref) if satellite
+               else peers.spinner_reference(c, t_ref))
+        err = peers.satellite_errors(run, ref) if satellite else peers.spinner_errors(run, ref, c)
+        print(f"      {'FMU':28} {run.wall_s:9.3f} s  " +
+              "  ".join(f"{k} {v:.2e}" for k, v in err.items()), flush=True)
+        row = dict(case=case.name, horizon_s=horizon, out_dt=case.out_dt,
+                   reference=ref.settings["reference"], fmu=dict(wall_s=run.wall_s, walls=run.walls, **err))
+        peer = "basilisk" if satellite else "mujoco"
+        if not have[peer]:
+            row["peer"] = dict(skipped=f"{peer} is not installed (pip install -e .[peers])")
+        else:
+            row["peer"] = peer_ladder(case, _primary(case, err), repeats, horizon, ref)
+            row["ratio"] = row["peer"]["chosen"]["wall_s"] / run.wall_s
+            if case.target is not None:
+                row.update(target=case.target, passed=row["ratio"] >= case.target)
+        out.append(row)
     return out
 
 
@@ -169,6 +173,13 @@ class TrivialIn{n}(Fmi2Slave):
 def build_fmus(dest: Path) -> dict:
     """Our FMUs from the current sources, and trivial FMUs with 3 inputs and as many Real outputs."""
     harness.build(dest, quiet=True)
+    fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
+    fmus.update(build_trivial_inputs(dest))
+    return fmus
+
+
+def build_trivial_inputs(dest: Path) -> dict:
+    """TrivialIn<n>.fmu in dest for each output count n of the Satellite and Spinner FMUs there."""
     counts = sorted({len(real_outputs_of(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
     script = textwrap.dedent(f"""
         from pathlib import Path
@@ -183,9 +194,7 @@ def build_fmus(dest: Path) -> dict:
             install_into_fmu(Path(fmu), f"TrivialIn{{n}}", so)
     """)
     subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
-    fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
-    fmus.update({f"TrivialIn{n}": dest / f"TrivialIn{n}.fmu" for n in counts})
-    return fmus
+    return {f"TrivialIn{n}": dest / f"TrivialIn{n}.fmu" for n in counts}
 
 
 # (label, FMU, start values, feedback(outputs by name) -> {input: value} or None)
@@ -216,6 +225,16 @@ COSIM_CASES = (
     ("Spinner, spin motor tau_ext every step", "Spinner", {"omega0": 4 * math.pi}, _spin_motor),
     ("Spinner, torque-free, inputs untouched", "Spinner", {}, None),
 )
+
+
+# issue 15's targets: the ratio to the trivial FMU, by case and step (None: reported only)
+INTEGRATING = 3.0
+
+
+def cosim_target(label: str, dt: float):
+    if "inputs untouched" in label and "gravity" not in label:
+        return 1.2 if dt == 1e-3 else None       # torque-free: the exact flows' dense output
+    return INTEGRATING
 
 
 def step_cost(fmu, n_steps: int, dt: float, start: dict, feedback, trivial_inputs: bool) -> float:
@@ -265,49 +284,58 @@ def step_cost(fmu, n_steps: int, dt: float, start: dict, feedback, trivial_input
     return elapsed / n_steps * 1e6
 
 
-def table_cosim(repeats: int, quick: bool, dts=(1e-3, 1e-2, 0.1)) -> list:
+def table_cosim(fmus: dict, repeats: int, quick: bool, dts=(1e-3, 1e-2, 0.1)) -> list:
     out = []
-    with tempfile.TemporaryDirectory(prefix="cosim_") as tmp:
-        fmus = build_fmus(Path(tmp))
-        for dt in dts:
-            n_steps = max(200, int((2000 if quick else 10000) * min(1.0, 1e-3 / dt) ** 0.5))
-            for label, name, start, feedback in COSIM_CASES:
-                trivial = f"TrivialIn{len(real_outputs_of(fmus[name])[1])}"
-                ours, floor = [], []
-                for _ in range(repeats):              # interleaved
-                    ours.append(step_cost(fmus[name], n_steps, dt, start, feedback, False))
-                    floor.append(step_cost(fmus[trivial], n_steps, dt, {}, None, feedback is not None))
-                m, tr = statistics.median(ours), statistics.median(floor)
-                print(f"  {dt:6g} s  {label:58} {m:9.1f} us  trivial {tr:6.1f} us  {m / tr:6.1f}x",
-                      flush=True)
-                out.append(dict(case=label, dt=dt, us_per_step=m, trivial_us_per_step=tr,
-                                ratio=m / tr, samples=ours, trivial_samples=floor, steps=n_steps))
+    for dt in dts:
+        n_steps = max(200, int((2000 if quick else 10000) * min(1.0, 1e-3 / dt) ** 0.5))
+        for label, name, start, feedback in COSIM_CASES:
+            trivial = f"TrivialIn{len(real_outputs_of(fmus[name])[1])}"
+            ours, floor = [], []
+            for _ in range(repeats):              # interleaved
+                ours.append(step_cost(fmus[name], n_steps, dt, start, feedback, False))
+                floor.append(step_cost(fmus[trivial], n_steps, dt, {}, None, feedback is not None))
+            m, tr = statistics.median(ours), statistics.median(floor)
+            target = cosim_target(label, dt)
+            row = dict(case=label, dt=dt, us_per_step=m, trivial_us_per_step=tr, ratio=m / tr,
+                       samples=ours, trivial_samples=floor, steps=n_steps)
+            if target is not None:
+                row.update(target=target, passed=m / tr <= target)
+            print(f"  {dt:6g} s  {label:58} {m:9.1f} us  trivial {tr:6.1f} us  {m / tr:6.1f}x"
+                  f"  {_verdict(row)}", flush=True)
+            out.append(row)
     return out
+
+
+def _verdict(row) -> str:
+    if "passed" not in row:
+        return ""
+    cmp = "<=" if "us_per_step" in row else ">="
+    return f"{'PASS' if row['passed'] else 'FAIL'} ({cmp} {row['target']:g}x)"
 
 
 def print_tables(results: dict):
     if "peers" in results:
-        print("\n| case | FMU wall | FMU error | peer setting | peer wall | peer error | FMU ahead |")
-        print("|---|---|---|---|---|---|---|")
+        print("\n| case | FMU wall | FMU error | peer setting | peer wall | peer error | FMU ahead | target |")
+        print("|---|---|---|---|---|---|---|---|")
         for row in results["peers"]:
             f = row["fmu"]
             fe = ", ".join(f"{k} {v:.1e}" for k, v in f.items() if k not in ("wall_s", "walls"))
             p = row["peer"]
             if "skipped" in p:
-                print(f"| {row['case']} | {f['wall_s']:.3f} s | {fe} | {p['skipped']} | | | |")
+                print(f"| {row['case']} | {f['wall_s']:.3f} s | {fe} | {p['skipped']} | | | | |")
                 continue
             c = p["chosen"]
             pe = ", ".join(f"{k} {v:.1e}" for k, v in c.items()
                            if k not in ("peer", "integrator", "dt", "wall_s", "walls"))
             note = "" if p["reaches_fmu_accuracy"] else " (its best; never as accurate)"
             print(f"| {row['case']} | {f['wall_s']:.3f} s | {fe} | {c['peer']} {c['integrator']} "
-                  f"dt {c['dt']:g}{note} | {c['wall_s']:.3f} s | {pe} | {row['ratio']:.2f}x |")
+                  f"dt {c['dt']:g}{note} | {c['wall_s']:.3f} s | {pe} | {row['ratio']:.2f}x | {_verdict(row)} |")
     if "cosim" in results:
-        print("\n| case | step | per step | trivial FMU | ratio |")
-        print("|---|---|---|---|---|")
+        print("\n| case | step | per step | trivial FMU | ratio | target |")
+        print("|---|---|---|---|---|---|")
         for row in results["cosim"]:
             print(f"| {row['case']} | {row['dt']:g} s | {row['us_per_step']:.0f} µs | "
-                  f"{row['trivial_us_per_step']:.0f} µs | {row['ratio']:.1f}x |")
+                  f"{row['trivial_us_per_step']:.0f} µs | {row['ratio']:.1f}x | {_verdict(row)} |")
 
 
 def main(argv=None) -> int:
@@ -323,12 +351,14 @@ def main(argv=None) -> int:
     results = dict(available=peers.available(), date=time.strftime("%Y-%m-%d %H:%M"),
                    python=sys.version.split()[0])
     print("peers installed:", results["available"])
-    if "peers" in args.only:
-        print("issue 17: the FMUs next to the peers", flush=True)
-        results["peers"] = table_peers(repeats, args.quick, args.satellite_horizon)
-    if "cosim" in args.only:
-        print("issue 15: per-step cost with inputs set every step", flush=True)
-        results["cosim"] = table_cosim(repeats, args.quick)
+    with tempfile.TemporaryDirectory(prefix="peers_") as tmp:
+        fmus = build_fmus(Path(tmp))
+        if "peers" in args.only:
+            print("issue 17: the FMUs next to the peers", flush=True)
+            results["peers"] = table_peers(fmus, repeats, args.quick, args.satellite_horizon)
+        if "cosim" in args.only:
+            print("issue 15: per-step cost with inputs set every step", flush=True)
+            results["cosim"] = table_cosim(fmus, repeats, args.quick)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1, default=float))
     print_tables(results)

@@ -69,6 +69,7 @@ class SatelliteCase:
     gravity_gradient: bool = False
     tau_ext: tuple = (0.0, 0.0, 0.0)       # N.m, body frame, constant
     J_body: tuple | None = None            # (J11, J22, J33, J12, J13, J23); None: the cube's
+    target: float | None = 1.0             # issue 17: the peer's wall time over the FMU's, at least
 
     def params(self) -> SatelliteParams:
         J = None if self.J_body is None else sym3(self.J_body)
@@ -105,6 +106,7 @@ class SpinnerCase:
     tau3: float = 0.0                       # N.m, the spin motor: body axis 3, constant
     J_body: tuple | None = None             # disk's inertia about its center; None: thin disk
     integrator: int = 0
+    target: float | None = 1.0              # issue 17: the peer's wall time over the FMU's, at least
 
     def params(self) -> SpinnerParams:
         return SpinnerParams(J_body=None if self.J_body is None else sym3(self.J_body))
@@ -143,16 +145,18 @@ ASYMMETRIC_DISK = (0.30, 0.25, 0.50, 0.02, 0.01, -0.015)
 
 # issue 17 item 2: every case at the outputs users take (satellite 1 s over 5000 s, spinner 0.01 s
 # over 60 s)
+# issue 17 item 2: >= 100x Basilisk where the exact flows apply, >= 2x MuJoCo for the torque-free
+# top, >= 1x (aim 2x) the peers' RK4 where the FMU integrates; integrator = 1 is reported only
 SATELLITE_CASES = (
-    SatelliteCase("satellite m0 = 0.1, torque-free"),
-    SatelliteCase("satellite m0 = 0.1, gravity gradient", gravity_gradient=True),
+    SatelliteCase("satellite m0 = 0.1, torque-free", target=100.0),
+    SatelliteCase("satellite m0 = 0.1, gravity gradient", gravity_gradient=True, target=100.0),
     SatelliteCase("satellite m0 = 0.1, constant body torque", tau_ext=(1e-5, -5e-6, 2e-6)),
     SatelliteCase("satellite asymmetric J_body, gravity gradient", gravity_gradient=True,
                   J_body=ASYMMETRIC_CUBE),
 )
 SPINNER_CASES = (
-    SpinnerCase("spinner 4 pi at 30 deg, torque-free"),
-    SpinnerCase("spinner 4 pi at 30 deg, torque-free, integrator = 1", integrator=1),
+    SpinnerCase("spinner 4 pi at 30 deg, torque-free", target=2.0),
+    SpinnerCase("spinner 4 pi at 30 deg, torque-free, integrator = 1", integrator=1, target=None),
     SpinnerCase("spinner 4 pi, spin motor tau_ext[3] = 0.05", tau3=0.05),
     SpinnerCase("spinner asymmetric disk", J_body=ASYMMETRIC_DISK),
 )

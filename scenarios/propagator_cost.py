@@ -5,9 +5,9 @@
 For each case and communication step dt (1 ms, 10 ms, 0.1 s): the core object is advanced
 step by step as an FMU's doStep would, with the input changed at every step where the case
 has one (a rate-damping torque -K omega, a spin motor, a drag-like force), and the wall time
-per step is the median over repeats. Side by side in the same run: today's core
-(SatelliteDynamics / SpinnerDynamics, whose input change falls back to the Lie-group DP5(4)),
-the new Taylor propagators (core.taylor_attitude, core.orbit_step), and the pieces the FMU's
+per step is the median over repeats. Side by side in the same run: the FMUs' core
+(SatelliteDynamics / SpinnerDynamics: the hot path the FMUs run, on the Taylor propagators since
+phase 2), the bare Taylor propagators (core.taylor_attitude, core.orbit_step), and the pieces the FMU's
 hot path would add (one Kepler dense-output lookup; one Lagrange-top flow evaluation, which
 sets the cost of the torque-free top at 0.01 s outputs). Also the cost per simulated second
 at the outputs of issue 17 (satellite every 1 s, spinner every 0.01 s).

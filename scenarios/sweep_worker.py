@@ -94,7 +94,11 @@ class _Instance:
         self.fmu.set(self.slave, dict(values))
 
     def _sample(self, spec: Spec, point: Mapping[str, Any]):
-        """Low-level loop: setup, parameters, initialization, doStep to the stop time, getReal."""
+        """Low-level loop: setup, parameters, initialization, doStep to the stop time, getReal.
+        It sets values only when they change (the point's parameters, once, before the run; no
+        input during it) and reads only the outputs the reductions use (one getReal per type
+        per step); the FMUs do not rely on that (the simulate_fmu engine sets every input at
+        every step, as fmpy does)."""
         s = self.slave
         t0, t1, dt = spec.start_time, spec.stop_time, spec.output_interval
         n = max(1, math.ceil((t1 - t0) / dt - 1e-9))
