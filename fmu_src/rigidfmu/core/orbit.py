@@ -53,7 +53,6 @@ class KeplerArc:
         self.rp: float | None = None     # periapsis radius, computed when first needed
         self._cells: DenseOutput | None = None   # Chebyshev cells of the positions, built when needed
         self._states: KeplerDense | None = None  # ... of (r, v), built when needed
-        self._last_state = None                  # (t, (r, v)) of the last state() call
 
     def at(self, t: float):
         """(r, v) at time t."""
@@ -64,15 +63,10 @@ class KeplerArc:
         ~1e-13 of |r| and |v|, a few microseconds instead of a Kepler solve), for the outputs
         and the gravity gradient of the Taylor attitude steps; cells from the epoch, so a
         restored FMU state builds the same ones."""
-        last = self._last_state
-        if last is not None and last[0] == t:
-            return last[1]          # a step's end is the next step's start
         states = self._states
         if states is None:
             states = self._states = KeplerDense(self.mu, self.t, self.r, self.v)
-        rv = states(t)
-        self._last_state = (t, rv)
-        return rv
+        return states(t)
 
     def periapsis(self) -> float:
         """The conic's periapsis radius (cached: the arc's conic never changes)."""

@@ -286,13 +286,19 @@ class KeplerDense:
         rate = hn / rp ** 2 + 1e-12
         self._dense = DenseOutput(self._exact, self.t0, cell_length(rate), [rn] * 3 + [vn] * 3,
                                   rate=rate)
+        self._last = None           # (t, (r, v)) of the last call
 
     def _exact(self, t):
         r, v = kepler_flow(self.r0, self.v0, self.mu, t - self.t0)
         return r.tolist() + v.tolist()
 
     def __call__(self, t):
+        last = self._last
+        if last is not None and last[0] == t:
+            return last[1]          # a Taylor step's end is the next one's start: asked twice
         x = self._dense(t)
         if x is None:
             x = self._exact(t)
-        return (x[0], x[1], x[2]), (x[3], x[4], x[5])
+        rv = (x[0], x[1], x[2]), (x[3], x[4], x[5])
+        self._last = (t, rv)
+        return rv
