@@ -80,7 +80,10 @@ def test_recursion_error_is_named_with_the_call(spinner_fmu):
 def test_memory_error_is_named_with_the_call(spinner_fmu):
     out = _run(MEMORY, spinner_fmu)
     assert "STATUS 3" in out
-    assert "fmi2DoStep: MemoryError: Unable to allocate" in out
+    # where the allocation fails depends on the heap the earlier steps left: numpy's array
+    # allocation ("MemoryError: Unable to allocate ...") or inside its FFT ("MemoryError
+    # (_pocketfft.py:...)"); either way the call and the exception are named
+    assert "fmi2DoStep: MemoryError" in out
     assert "did not foresee" in out
     assert "RESET OK" in out
 
