@@ -230,12 +230,14 @@ class TaylorScheme:
         self.calm += 1
         if free:
             q, w = body.advance_free(t_stop, max_steps)
-            rot.t, rot.x, rot.q = t_stop, np.array(w), np.array(q)
         else:
             if body.t > rot.t:           # leaving the free-running mode
                 body.restart(rot.t, *body.dense(rot.t))
             body.advance(t_stop, max_steps, on_step)
-            rot.t, rot.x, rot.q = body.t, np.array(body.omega), np.array(body.q)
+            q, w, t_stop = body.q, body.omega, body.t
+        # the published quaternion has w >= 0, as everywhere (q and -q are one rotation; the
+        # series' own q keeps its sign, so its steps stay continuous)
+        rot.t, rot.x, rot.q = t_stop, np.array(w), np.array(q) if q[0] >= 0.0 else -np.array(q)
         rot.invalidate()
 
     def steps_estimate(self, t_end: float) -> float:

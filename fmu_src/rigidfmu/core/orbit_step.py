@@ -142,7 +142,7 @@ class TaylorOrbit:
         s0 = x0 * x0 + x1 * x1 + x2 * x2
         rate = math.sqrt((x1 * y2 - x2 * y1) ** 2 + (x2 * y0 - x0 * y2) ** 2
                          + (x0 * y1 - x1 * y0) ** 2) / s0
-        a = math.sqrt(sum(x * x for x in self.a_ext))
+        a = math.sqrt(_dot(self.a_ext, self.a_ext))
         rate = max(rate, math.sqrt(a / math.sqrt(s0)), math.sqrt(self.mu / (s0 * math.sqrt(s0))))
         return float(math.ceil(span * rate * 5.0))
 
@@ -273,8 +273,8 @@ class KeplerDense:
     def __init__(self, mu, t0, r0, v0):
         self.mu, self.t0 = float(mu), float(t0)
         self.r0, self.v0 = [float(x) for x in r0], [float(x) for x in v0]
-        rn = math.sqrt(sum(x * x for x in self.r0))
-        vn = math.sqrt(sum(x * x for x in self.v0))
+        rn = math.sqrt(_dot(self.r0, self.r0))
+        vn = math.sqrt(_dot(self.v0, self.v0))
         hx = self.r0[1] * self.v0[2] - self.r0[2] * self.v0[1]
         hy = self.r0[2] * self.v0[0] - self.r0[0] * self.v0[2]
         hz = self.r0[0] * self.v0[1] - self.r0[1] * self.v0[0]

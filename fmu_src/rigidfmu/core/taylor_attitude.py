@@ -62,6 +62,12 @@ def _inv3(J):
             (C / det, -(a * h - b * g) / det, (a * e - b * d) / det))
 
 
+def _norm2(q) -> float:
+    """|q|^2 of a quaternion, summed left to right (not sum(): Python 3.12's compensated sum
+    would round differently from 3.10/3.11, and the FMUs give the same bits on each)."""
+    return q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+
+
 def quat_mul4(a, b):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
@@ -127,7 +133,7 @@ class TaylorAttitude:
             qV = _rot_to_quat(self._frame)
             self._qV, self._qV_conj = qV, (qV[0], -qV[1], -qV[2], -qV[3])
         q = [float(x) for x in q0]
-        n = math.sqrt(sum(x * x for x in q))
+        n = math.sqrt(_norm2(q))
         self.q = tuple(x / n for x in q)
         self.omega = tuple(float(x) for x in omega0)
         self.tol = float(tol)
@@ -322,7 +328,7 @@ class TaylorAttitude:
             raise ValueError(f"t = {t!r} is outside the last step [{t0!r}, {t0 + h!r}]")
         om = _horner3(W, s)
         qn = quat_mul4(q0, _horner4(P, s))
-        n = 1.0 / math.sqrt(sum(x * x for x in qn))
+        n = 1.0 / math.sqrt(_norm2(qn))
         qn = tuple(x * n for x in qn)
         F = self._frame                 # the series' frame -> the body frame
         return (qn, om) if F is None else (quat_mul4(qn, self._qV_conj), _apply(F, om))
