@@ -329,11 +329,21 @@ class TableLifecycle:
     # advised for a budget-exact 2.08 s, then refused half-way).
     ADVICE_MARGIN = 0.5
 
-    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
+    # advice to take communication steps shorter than this is no advice: the inputs or
+    # parameters leave the model's valid range (a torque of 1e300 N.m), an Error, not a Discard
+    MIN_ADVISED_STEP = 1e-12
+
+    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuError:
         n, fmi = self.MAX_INTERNAL_STEPS, self.FMI
         advice = "(the results do not depend on the communication step)"
         if exc.estimate is not None:
             ok = self.ADVICE_MARGIN * step_size * n / exc.estimate
+            if not ok >= self.MIN_ADVISED_STEP:
+                return FmuError(
+                    f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
+                    f"needs about {exc.estimate:.3g} internal steps ({exc.reason}): no step of at "
+                    f"least {self.MIN_ADVISED_STEP:g} s fits the {n} one {fmi}DoStep may take; the "
+                    f"inputs or parameters leave the model's valid range{self.extreme_values_hint()}")
             return FmuDiscard(
                 f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
                 f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
