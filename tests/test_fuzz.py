@@ -83,11 +83,12 @@ def test_a_long_step_is_refused_before_any_work_with_advice_that_works(spin):
 def test_the_advice_works_for_a_pendulum_falling_through_its_lowest_point(build_dir):
     """Found by the campaign: a short pendulum (L = 3.7 cm) released near the downward vertical
     (the exact flow refuses it; integrator = 1: the RK scheme integrates, whose steps the swing
-    shrinks; the Taylor series that integrator = 0 takes there covers the step in budget). Its first 4.77 s step is refused from
-    the estimate before any work; the advice, half the budget-covered length (ADVICE_MARGIN),
-    may still be refused half-way (the swing speeds the error control up), whose advice is then
-    measured: the campaign's answer (restore, follow each advice, at most MAX_RETRIES rounds)
-    completes the step. Without the margin the first advice was exactly the budget and failed."""
+    shrinks; the Taylor series that integrator = 0 takes there covers the step in budget). Its
+    first 4.77 s step is refused from the estimate before any work; the advice, half the
+    budget-covered length (ADVICE_MARGIN), may still be refused half-way (the swing speeds the
+    error control up), whose advice is then measured: the campaign's answer (restore, follow each
+    advice, at most MAX_RETRIES rounds) completes the step. Without the margin the first advice
+    was exactly the budget and failed."""
     case = {"fmu": "Spinner", "tol": None, "dt": 4.77423, "n": 1, "symmetric": True,
             "start": {"m": 1.43664, "radius": 0.0445853, "L": 0.0368262, "g": 29.082, "omega0": 0.0,
                       "theta0": 3.14005, "psi0": 1.48398, "thetadot0": -4.13364,
