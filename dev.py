@@ -79,6 +79,17 @@ def main(argv: list[str]) -> int:
     return subprocess.run([str(PYTHON), *commands[command], *rest], cwd=ROOT).returncode
 
 
+# Test files on two worker processes (this machine has 2 cores; the FMUs' Python runs in the
+# process that loads them, so the files' runs are CPU-bound and independent); a file's tests stay
+# on one worker, with its module fixtures. ``-n 0`` runs everything in one process.
+XDIST = ["-n", "2", "--dist", "loadfile"]
+
+
+def _is_test_path(arg: str) -> bool:
+    """A test file, folder or node id given on the command line (then only those run)."""
+    return not arg.startswith("-") and Path(ROOT, arg.split("::")[0]).exists()
+
+
 def test(args: list[str]) -> int:
     """ruff and mypy (configured in pyproject.toml), then pytest; every step runs, and the
     result fails if any of them does."""
@@ -86,7 +97,10 @@ def test(args: list[str]) -> int:
     args = [a for a in args if a != "--quick"]
     steps = [["-m", "ruff", "check", str(ROOT)],
              ["-m", "mypy", "--config-file", str(ROOT / "pyproject.toml")],
-             ["-m", "pytest", str(ROOT / "tests"), *(["-m", "not fmu and not slow"] if quick else []), *args]]
+             ["-m", "pytest", *([] if any(_is_test_path(a) for a in args) else [str(ROOT / "tests")]),
+              *(["-m", "not fmu and not slow"] if quick else []),
+              *([] if quick or any(a.startswith(("-n", "--numprocesses")) for a in args) else XDIST),
+              *args]]
     codes = []
     for step in steps:
         print(f"$ python {' '.join(step[1:])}", flush=True)

@@ -86,15 +86,20 @@ def test_invalid_points_become_error_rows(client, spinner_fmu, satellite_fmu):
     assert "m0 = -1.0 is invalid" in df["error"][2]
 
 
-def test_run_aborted_by_timeout_leaves_the_instance_reusable(spinner_fmu, spinner_sweep,
-                                                            spinner_serial):
-    cut = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1],
-                      sweep._spec(**{**SPIN, "reductions": ["final(theta)"], "timeout": 0.0}))
-    df = sweep.run_sweep(cut, serial=True, progress=False)
-    assert df["status"][0] == "error" and df["error"][0].startswith("TimeoutError: run exceeded 0 s")
+def test_run_killed_at_its_wall_clock_limit_the_next_runs_in_a_new_runner(spinner_sweep,
+                                                                          spinner_serial):
     one = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], spinner_sweep.spec)
+    before = sweep.worker_stats()
+    df = sweep.run_sweep(one, serial=True, progress=False, run_timeout=0.01)
+    assert df["status"][0] == "error"
+    assert df["error"][0] == ("run exceeded the 0.01 s wall-clock limit (--run-timeout);"
+                              " its runner process was killed")
+    assert math.isnan(df["final(theta)"][0])
     pd.testing.assert_frame_equal(sweep.run_sweep(one, serial=True, progress=False),
                                   spinner_serial.iloc[:1], check_exact=True)
+    after = sweep.worker_stats()
+    assert after["runners_started"] == before["runners_started"] + 1
+    assert not set(before["runner_pids"]) & set(after["runner_pids"])
 
 
 def test_unknown_parameter_fails_before_running(spinner_fmu):
@@ -105,7 +110,7 @@ def test_unknown_parameter_fails_before_running(spinner_fmu):
         sweep.grid_sweep(spinner_fmu, {"omega0": [1.0]}, reductions=["median(theta)"], **SPIN)
 
 
-def kill_worker_once(marker, victim, digest, path, data, spec, batch):
+def kill_worker_once(marker, victim, payload, spec, batch, limits):
     """The sweep's task, except that the first attempt at the run `victim` kills its worker."""
     if any(i == victim for i, _ in batch):
         try:
@@ -116,7 +121,7 @@ def kill_worker_once(marker, victim, digest, path, data, spec, batch):
             os.write(fd, str(os.getpid()).encode())
             os.close(fd)
             os._exit(13)
-    return sweep.run_batch(digest, path, data, spec, batch)
+    return sweep.run_batch(payload, spec, batch, limits)
 
 
 def test_killed_worker_is_replaced_and_its_runs_rerun_once(client, tmp_path, spinner_sweep,
@@ -134,15 +139,18 @@ def test_killed_worker_is_replaced_and_its_runs_rerun_once(client, tmp_path, spi
     assert dead not in {s["pid"] for s in client.run(sweep.worker_stats).values()}
 
 
-def test_existing_cluster_by_address_and_shipped_fmu_bytes(client, spinner_sweep, spinner_serial):
+def test_existing_cluster_by_address_and_shipped_fmu_bytes(client, spinner_sweep, spinner_serial,
+                                                            tmp_path):
     two = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:2], spinner_sweep.spec,
                       spinner_sweep.parameters)
     df = sweep.run_sweep(two, scheduler=client.scheduler.address, progress=False)  # ships the bytes
     pd.testing.assert_frame_equal(df, spinner_serial.iloc[:2], check_exact=True)
-    # a worker that cannot see the client's path runs a temporary copy of the shipped bytes
-    data = Path(spinner_sweep.fmu).read_bytes()
-    rows = sweep.run_batch("f" * 64, "/nowhere/Spinner.fmu", data, two.spec,
-                           list(enumerate(two.points)))
+    # the payload carries the FMU: its file may be gone once the payload is made
+    copy = tmp_path / "Spinner.fmu"
+    copy.write_bytes(Path(spinner_sweep.fmu).read_bytes())
+    payload = sweep.make_payload(copy)
+    copy.unlink()
+    rows = sweep.run_batch(payload, two.spec, list(enumerate(two.points)))
     assert pd.DataFrame(rows).equals(spinner_serial.iloc[:2])
 
 
@@ -197,3 +205,47 @@ def test_command_line_writes_table_and_plot(spinner_fmu, tmp_path):
     df = pd.read_parquet(out.with_suffix(".parquet"))
     assert len(df) == 4 and (df["status"] == "ok").all()
     assert out.with_suffix(".csv").exists() and out.with_suffix(".png").stat().st_size > 10_000
+
+
+def test_a_runner_killed_under_its_run_gives_an_error_row_and_the_next_run_a_new_runner(
+        spinner_sweep, spinner_serial):
+    import signal
+    import threading
+    one = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], spinner_sweep.spec)
+    sweep.run_sweep(one, serial=True, progress=False)      # this process's runner is up
+    (pid,) = sweep.worker_stats()["runner_pids"]
+    long = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1],
+                       sweep._spec(60.0, 0.01, ["final(theta)"]))
+    killer = threading.Timer(0.5, os.kill, (pid, signal.SIGKILL))
+    killer.start()
+    try:
+        df = sweep.run_sweep(long, serial=True, progress=False)
+    finally:
+        killer.cancel()
+    assert df["status"][0] == "error", "the run ended before its runner was killed"
+    assert df["error"][0] == ("the run's runner process ended (killed by SIGKILL) under the 4 GiB"
+                              " address-space limit")
+    pd.testing.assert_frame_equal(sweep.run_sweep(one, serial=True, progress=False),
+                                  spinner_serial.iloc[:1], check_exact=True)
+    assert pid not in sweep.worker_stats()["runner_pids"]
+
+
+def test_limit_options_and_the_memory_verdict():
+    from scenarios.sweep_runner import exceeded_memory, size_text
+    assert sweep._size("4GiB") == 4 << 30 and sweep._size("512MiB") == 512 << 20
+    assert sweep._size("1.5 G") == 3 << 29 and sweep._size("none") is None and sweep._size("0") is None
+    for bad in ("12", "-1GiB", "4 GB of RAM"):
+        with pytest.raises(Exception, match="expected a size such as 4GiB"):
+            sweep._size(bad)
+    assert sweep._seconds("60") == 60.0 and sweep._seconds("0") is None
+    assert size_text(4 << 30) == "4 GiB" and size_text(768 << 20) == "768 MiB"
+    assert size_text(3 << 29) == "1.5 GiB"
+    limit = 1 << 30
+    failed = {"status": "error", "error": "fmi2DoStep failed with status 4 (fatal)."}
+    named = {"status": "error", "error": "fmi2DoStep: MemoryError: (list.append in f)"}
+    assert exceeded_memory(named, limit, 200 << 20, 200 << 20)              # named: whatever the peak
+    assert exceeded_memory(failed, limit, 200 << 20, 600 << 20)             # the run took the peak past half
+    assert not exceeded_memory(failed, limit, 600 << 20, 600 << 20)         # the peak is older than the run
+    assert not exceeded_memory(failed, limit, 200 << 20, 400 << 20)         # below half the limit
+    assert not exceeded_memory({"status": "ok", "error": ""}, limit, 0, 1 << 30)
+    assert not exceeded_memory(named, 0, 0, 1 << 40)                        # no limit, no verdict

@@ -25,6 +25,7 @@ This module imports neither pythonfmu nor pythonfmu3; the adapters translate the
 """
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -38,6 +39,11 @@ from .table import DEFAULT_TOLERANCE, DIMS, OutputLayout
 BUILD = __name__.split(".")[0]
 STATE_FORMAT = 1
 _PY_TYPES = {"Real": float, "Integer": int, "Boolean": bool}
+
+
+def _article(word: str) -> str:
+    """'an Integer', 'a Real'."""
+    return f"{'an' if word[0] in 'AEIOU' else 'a'} {word}"
 
 
 class TableLifecycle:
@@ -64,6 +70,9 @@ class TableLifecycle:
     RETRY_UNCHANGED = "restore an FMU state ({fmi}SetFMUstate) and use"
     RETRY_AFTER_HALF_WAY = "restore an FMU state saved before the step ({fmi}SetFMUstate) and use"
     RECOVER = "restore an FMU state saved before it ({fmi}SetFMUstate) or reset the FMU"
+    # the FMI functions that restore and deserialise an FMU state, as its FMI version spells them
+    SET_STATE_CALL = "{fmi}SetFMUstate"
+    DESERIALIZE_CALL = "{fmi}DeSerializeFMUstate"
 
     def _init_lifecycle(self):
         """The lifecycle's own state, after the adapter registered the variables."""
@@ -254,6 +263,20 @@ class TableLifecycle:
             raise FmuError(f"currentCommunicationPoint = {current_time!r} does not continue the "
                            f"simulation, which is at t = {self.time!r} s")
 
+    # --- FMI calls ------------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        """The experiment of fmi2SetupExperiment or fmi3EnterInitializationMode (both native
+        layers call it with None for what the host leaves undefined): the start time and, if
+        defined, the tolerance; the stop time is not needed."""
+        self.time = float(start_time)
+        if tolerance is not None:
+            if not (math.isfinite(tolerance) and 0.0 < tolerance <= self.MAX_TOLERANCE):
+                raise FmuError(f"tolerance = {tolerance!r} is invalid: valid range is "
+                               f"0 < tolerance <= {self.MAX_TOLERANCE:g}")
+            self.tolerance = float(tolerance)
+        if not math.isfinite(self.time):
+            raise FmuError(f"startTime = {start_time!r} is invalid: valid range is finite s")
+
     # --- hook calls -----------------------------------------------------------------------
     def _initialize(self):
         """Body of ExitInitializationMode: check, validate, start, first outputs."""
@@ -359,11 +382,40 @@ class TableLifecycle:
             f"t = {exc.t_reached!r} s; {self.RETRY_AFTER_HALF_WAY.format(fmi=fmi)} communication "
             f"steps {limit} {advice}{self.extreme_values_hint()}")
 
+    # --- value access -----------------------------------------------------------------------
+    def _access_error(self, fn: str, vrs, kind: str) -> FmuError:
+        """The refusal of an access to value references that do not exist or are not of the
+        type ``kind`` (the class name of the FMI package's variables: Real, Float64, ...);
+        ``self.vars`` is the adapter's {value reference: variable} (pythonfmu's and pythonfmu3's)."""
+        variables = self.vars
+        for vr in vrs:
+            var = variables.get(vr)
+            if var is None:
+                return FmuError(f"{fn}: valueReference {vr} does not exist (this FMU has 0 to "
+                                f"{len(variables) - 1})")
+            if type(var).__name__ != kind:
+                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is "
+                                f"{_article(type(var).__name__)}, not {_article(kind)}")
+        return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
+
     # --- FMU state ------------------------------------------------------------------------
     # The whole state as plain JSON values: the clock, every variable of the table, the flags
     # and the physics core object's own snapshot (integrator state, step size, FSAL cache,
-    # counters, epochs, ...). Serialised as JSON with sorted keys and repr floats by the
-    # adapter, it is deterministic and every float round-trips exactly.
+    # counters, epochs, ...). Serialised as JSON with sorted keys and repr floats
+    # (_fmu_state_to_bytes, which the native layers call on the class), it is deterministic
+    # and every float round-trips exactly.
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return json.dumps(state, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes):
+        try:
+            return json.loads(bytes(data).decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise FmuError(f"{cls.DESERIALIZE_CALL.format(fmi=cls.FMI)}: the bytes are not a "
+                           f"serialized FMU state of this FMU ({exc})") from None
+
     def _get_fmu_state(self) -> dict:
         self._catch_up()
         values = {}
@@ -377,7 +429,7 @@ class TableLifecycle:
                 "values": values, "dyn": None if self.dyn is None else self.dyn.get_state()}
 
     def _set_fmu_state(self, state):
-        name, fn = type(self).__name__, f"{self.FMI}SetFMUstate"
+        name, fn = type(self).__name__, self.SET_STATE_CALL.format(fmi=self.FMI)
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise FmuError(f"{fn}: not an FMU state of the {name} FMU")
         if state.get("model") != name:

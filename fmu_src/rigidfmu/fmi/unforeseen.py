@@ -39,8 +39,31 @@ FMI2_CALLS = {
     "_fmu_state_from_bytes": "fmi2DeSerializeFMUstate",
 }
 
+# ... and the FMI 3.0 function (rigidfmu.fmi3.slave.TableSlave3, our FMI 3.0 native layer)
+FMI3_CALLS = {
+    "setup_experiment": "fmi3EnterInitializationMode",
+    "enter_initialization_mode": "fmi3EnterInitializationMode",
+    "exit_initialization_mode": "fmi3ExitInitializationMode",
+    "do_step": "fmi3DoStep",
+    "terminate": "fmi3Terminate",
+    "get_float64": "fmi3GetFloat64", "get_int32": "fmi3GetInt32",
+    "get_boolean": "fmi3GetBoolean", "get_string": "fmi3GetString",
+    "set_float64": "fmi3SetFloat64", "set_int32": "fmi3SetInt32",
+    "set_boolean": "fmi3SetBoolean", "set_string": "fmi3SetString",
+    "_get_fmu_state": "fmi3GetFMUState", "_set_fmu_state": "fmi3SetFMUState",
+    "_fmu_state_to_bytes": "fmi3SerializeFMUState",
+    "_fmu_state_from_bytes": "fmi3DeserializeFMUState",
+}
+
 ADVICE = ("an exception the model did not foresee; the instance is in the error state: reset it "
           "(fmi2Reset) or restore an FMU state saved before (fmi2SetFMUstate)")
+ADVICE3 = ("an exception the model did not foresee; the instance is in the error state: reset it "
+           "(fmi3Reset) or restore an FMU state saved before (fmi3SetFMUState)")
+
+
+def advice(call: str) -> str:
+    """What to do after an unforeseen exception, in the FMI version of ``call``."""
+    return ADVICE3 if call.startswith("fmi3") else ADVICE
 
 
 class FmuFailure(FmuError):
@@ -63,12 +86,13 @@ def describe(call: str, exc: BaseException, hint: str = "", loc: str | None = No
     text = str(exc)
     loc = where(exc) if loc is None else loc
     return (f"{call}: {type(exc).__name__}{': ' + text if text else ''}"
-            f"{' (' + loc + ')' if loc else ''}; {ADVICE}{hint}")
+            f"{' (' + loc + ')' if loc else ''}; {advice(call)}{hint}")
 
 
 # messages made in advance, for when formatting the real one runs out of memory too
 _FALLBACK = {call: f"{call}: an exception the model did not foresee (no memory left to describe "
-                   f"it); {ADVICE}" for call in FMI2_CALLS.values()}
+                   f"it); {advice(call)}" for calls in (FMI2_CALLS, FMI3_CALLS)
+             for call in calls.values()}
 
 
 def as_failure(call: str, exc: Exception, slave=None, error=FmuFailure) -> FmuError:
@@ -87,7 +111,7 @@ def as_failure(call: str, exc: Exception, slave=None, error=FmuFailure) -> FmuEr
     try:
         return error(describe(call, exc, hint, loc))
     except MemoryError:
-        return error(_FALLBACK.get(call, f"{call}: {ADVICE}"))
+        return error(_FALLBACK.get(call, f"{call}: {advice(call)}"))
 
 
 def guard(call: str, method):

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import datetime
 import hashlib
-import json
-import math
 import os
 import uuid
 from xml.etree.ElementTree import Element, SubElement, tostring
@@ -128,16 +126,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     # come from TableLifecycle
 
     # --- FMI calls ------------------------------------------------------------------------
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self.time = float(start_time)
-        if tolerance is not None:
-            if not (math.isfinite(tolerance) and 0.0 < tolerance <= self.MAX_TOLERANCE):
-                raise FmuError(f"tolerance = {tolerance!r} is invalid: valid range is "
-                               f"0 < tolerance <= {self.MAX_TOLERANCE:g}")
-            self.tolerance = float(tolerance)
-        if not math.isfinite(self.time):
-            raise FmuError(f"startTime = {start_time!r} is invalid: valid range is finite s")
-
+    # setup_experiment (the start time and tolerance) comes from TableLifecycle
     def exit_initialization_mode(self):
         self._initialize()
 
@@ -166,17 +155,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             pass
 
     # --- value access: a wrong value reference or type is the caller's error, not fatal -----
-    def _access_error(self, fn: str, vrs, kind: str) -> FmuError:
-        for vr in vrs:
-            var = self.vars.get(vr)
-            if var is None:
-                return FmuError(f"{fn}: valueReference {vr} does not exist (this FMU has 0 to "
-                                f"{len(self.vars) - 1})")
-            if type(var).__name__ != kind:
-                return FmuError(f"{fn}: valueReference {vr} ({var.name}) is a "
-                                f"{type(var).__name__}, not a{'n' if kind[0] == 'I' else ''} {kind}")
-        return FmuError(f"{fn}: cannot access the value references {list(vrs)}")
-
+    # (_access_error, the message of a wrong reference or type, is TableLifecycle's)
     def _get(self, fn: str, kind: str, read, vrs):
         self._refresh_initial_outputs()
         try:
@@ -223,22 +202,10 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     def set_string(self, vrs, values):
         raise self._access_error("fmi2SetString", vrs, "String")
 
-    # --- FMU state: TableLifecycle's dict, serialised as JSON -----------------------------------
+    # --- FMU state: TableLifecycle's dict, serialised as JSON by TableLifecycle --------------
     def _set_fmu_state(self, state):
         super()._set_fmu_state(state)
         self._initial_stale = True
-
-    @staticmethod
-    def _fmu_state_to_bytes(state) -> bytes:
-        return json.dumps(state, sort_keys=True, separators=(",", ":")).encode("utf-8")
-
-    @staticmethod
-    def _fmu_state_from_bytes(data: bytes):
-        try:
-            return json.loads(bytes(data).decode("utf-8"))
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise FmuError(f"fmi2DeSerializeFMUstate: the bytes are not a serialized FMU state "
-                           f"of this FMU ({exc})") from None
 
     # --- model description ----------------------------------------------------------------
     def to_xml(self, model_options=None) -> Element:
