@@ -148,6 +148,23 @@ class TableLifecycle:
 
     # --- checks ---------------------------------------------------------------------------
     def _check(self, causalities):
+        # fast path (a master may set the inputs every step): where every row is a Real whose
+        # only limit is being finite, a finite sum of all values passes them all at once
+        cache = self.__dict__.setdefault("_finite_only_cache", {})
+        names = cache.get(causalities, False)
+        if names is False:
+            rows = [var for _, var, _, _ in self._rows_of(causalities)]
+            names = cache[causalities] = (
+                list(dict.fromkeys(v.name for v in rows))
+                if rows and all(v.type == "Real" and v.min is None and v.max is None and v.allowed is None
+                                for v in rows) else None)
+        if names is not None:
+            total = 0.0
+            for name in names:
+                value = getattr(self, name)
+                total += value if isinstance(value, float) else sum(value.tolist())
+            if math.isfinite(total):
+                return
         for scalar, var, value in self.scalar_values(causalities):
             try:
                 var.check(scalar, value)
@@ -301,7 +318,12 @@ class TableLifecycle:
                 self._catch_up()         # the old inputs held until now
                 self.apply_inputs()
             self._inputs_dirty = False
-        t_end = self.time + step_size
+        # the master's clock, not a sum of step sizes: doStep(k h, h) then ends at (k + 1) h to
+        # rounding instead of drifting by the rounding of k additions (1e-10 s after 1e5 steps
+        # of 1 ms, which a top spinning at 12 rad/s turns into 1e-9 rad)
+        t_end = current_time + step_size
+        if not t_end > self.time:
+            t_end = self.time + step_size
         out = self._dense_values(t_end, step_size)
         if out is None:
             self._catch_up()
@@ -330,11 +352,21 @@ class TableLifecycle:
     # advised for a budget-exact 2.08 s, then refused half-way).
     ADVICE_MARGIN = 0.5
 
-    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuDiscard:
+    # advice to take communication steps shorter than this is no advice: the inputs or
+    # parameters leave the model's valid range (a torque of 1e300 N.m), an Error, not a Discard
+    MIN_ADVISED_STEP = 1e-12
+
+    def _too_long(self, step_size, exc: StepBudgetExceeded) -> FmuError:
         n, fmi = self.MAX_INTERNAL_STEPS, self.FMI
         advice = "(the results do not depend on the communication step)"
         if exc.estimate is not None:
             ok = self.ADVICE_MARGIN * step_size * n / exc.estimate
+            if not ok >= self.MIN_ADVISED_STEP:
+                return FmuError(
+                    f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
+                    f"needs about {exc.estimate:.3g} internal steps ({exc.reason}): no step of at "
+                    f"least {self.MIN_ADVISED_STEP:g} s fits the {n} one {fmi}DoStep may take; the "
+                    f"inputs or parameters leave the model's valid range{self.extreme_values_hint()}")
             return FmuDiscard(
                 f"{fmi}DoStep: a communication step of {step_size:g} s from t = {self.time!r} s "
                 f"needs about {exc.estimate:.3g} internal steps ({exc.reason}), more than the "
