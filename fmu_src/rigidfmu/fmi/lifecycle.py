@@ -58,7 +58,7 @@ class TableLifecycle:
     MAX_TOLERANCE = 1e-3         # looser than this would not be the model we promise
     FMI = "fmi2"
     # Internal steps one doStep may take (step attempts of the Lie-group RK, steps of the
-    # gravity-gradient scheme): the bound on the work of one call. A count, not a clock, so
+    # Taylor series or of the gravity-gradient scheme): the bound on the work of one call. A count, not a clock, so
     # results never depend on the machine. At 0.3-0.9 ms per step, 1,000 keep a call below
     # ~1 s (scenarios/fuzz.py measures the slowest doStep); with 100,000 it measured 30 s.
     # 1,000 steps are ~11 s of a satellite tumbling at 2.4 rad/s or ~1 s of a top spinning at
