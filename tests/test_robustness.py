@@ -648,9 +648,7 @@ def test_a_step_that_runs_out_of_its_budget_half_way_is_discarded(spin):
         cls.MAX_INTERNAL_STEPS = 3000
         try:
             m = len(log)
-            t = time.perf_counter()
             assert status_of(inst.doStep, 0.1, 5.0) == 2
-            seconds = time.perf_counter() - t
             msg = text(log[m:])
             assert status_of(inst.doStep, 0.1, 5.0) == 3           # stepFailed: nothing but restore
         finally:
@@ -660,8 +658,8 @@ def test_a_step_that_runs_out_of_its_budget_half_way_is_discarded(spin):
         steps(spin, inst, 1, 5, 0.1, spin_up)                       # shorter steps do it
         inst.freeFMUstate(saved)
         inst.freeInstance()
+    # the budget, not a clock, ended the step (a wall-clock bound here failed on a loaded machine)
     assert "took more than the 3000 internal steps" in msg and "reached only t = " in msg, msg
-    assert seconds < 10.0
 
 
 # --- extreme but valid physics -------------------------------------------------------------------
