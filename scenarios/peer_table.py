@@ -238,7 +238,12 @@ def cosim_target(label: str, dt: float):
 
 
 def step_cost(fmu, n_steps: int, dt: float, start: dict, feedback, trivial_inputs: bool) -> float:
-    """µs per (setReal of the inputs +) doStep + getReal(all Real outputs), FMU2Slave."""
+    """µs per (setReal of the inputs +) doStep + getReal(all Real outputs), FMU2Slave.
+
+    Only the FMU calls are timed: the master's own work between them (here the feedback law
+    and the mapping of outputs by name) is the same whichever FMU it drives, so it is left
+    out of both sides of the ratio. The trivial FMU's three inputs get values from its
+    outputs, set every step like the feedback's."""
     md, vrs = real_outputs_of(fmu)
     by_name = {v.name: v.valueReference for v in md.modelVariables}
     names = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
@@ -254,31 +259,31 @@ def step_cost(fmu, n_steps: int, dt: float, start: dict, feedback, trivial_input
     if trivial_inputs:                 # the trivial FMU: three inputs set every step
         in_vrs = [by_name[f"u{i}"] for i in range(3)]
 
-        def set_inputs(y):
-            inst.setReal(in_vrs, [y[0], y[1], y[2]])
+        def inputs(y):
+            return [y[0], y[1], y[2]]
     elif feedback is not None:
         probe = feedback(dict(zip(names, inst.getReal(vrs))))
         in_vrs = [by_name[n] for n in probe]
 
-        def set_inputs(y):
-            inst.setReal(in_vrs, list(feedback(dict(zip(names, y))).values()))
+        def inputs(y):
+            return list(feedback(dict(zip(names, y))).values())
     else:
-        set_inputs = None
-    t, y = 0.0, inst.getReal(vrs)
-    for _ in range(100):
-        if set_inputs is not None:
-            set_inputs(y)
+        inputs = None
+    clock = time.perf_counter
+    t, y, elapsed = 0.0, inst.getReal(vrs), 0.0
+    for i in range(100 + n_steps):
+        if i == 100:
+            elapsed = 0.0              # the first 100 steps warm up
+        if inputs is not None:
+            u = inputs(y)
+            t0 = clock()
+            inst.setReal(in_vrs, u)
+        else:
+            t0 = clock()
         inst.doStep(t, dt)
-        t += dt
         y = inst.getReal(vrs)
-    t0 = time.perf_counter()
-    for _ in range(n_steps):
-        if set_inputs is not None:
-            set_inputs(y)
-        inst.doStep(t, dt)
+        elapsed += clock() - t0
         t += dt
-        y = inst.getReal(vrs)
-    elapsed = time.perf_counter() - t0
     inst.terminate()
     inst.freeInstance()
     return elapsed / n_steps * 1e6
