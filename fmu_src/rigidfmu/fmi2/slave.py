@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime
 import hashlib
+import operator
 import os
 import uuid
 from xml.etree.ElementTree import Element, SubElement, tostring
@@ -64,14 +65,18 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         self._rows = {scalar: (var, idx) for var in self.VARIABLES for scalar, idx in expand(var)}
         self._init_lifecycle()
         positions = self.layout.positions()
-        self._out_pos = {}           # value reference -> position in self._out: fmi2GetReal of
-        for var in self.VARIABLES:   # the outputs is a list lookup, not one call per value
+        self._out_pos = {}           # value reference -> position in self._out (outputs)
+        self._readers: dict = {}     # tuple of value references -> reader (see get_real)
+        self._input_cells = {}       # value reference -> (name, index) of an array Real input
+        for var in self.VARIABLES:
             if var.name not in self.layout.slices:
                 setattr(self, var.name, var.initial_value())
             for scalar, idx in expand(var):
                 pos = positions.get((var.name, idx))
                 if pos is not None:
                     self._out_pos[len(self.vars)] = pos
+                if var.causality == "input" and var.type == "Real" and idx and var.shape != "sym3":
+                    self._input_cells[len(self.vars)] = (var.name, idx)
                 self.register_variable(self._scalar_variable(var, scalar, idx, pos))
 
     # --- registration ---------------------------------------------------------------------
@@ -171,15 +176,48 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         except (KeyError, TypeError):
             raise self._access_error(fn, vrs, kind) from None
 
+    # a master asks for the same value references step after step: the reader of a request
+    # made only of outputs is built once (C's itemgetter over self._out), up to this many
+    MAX_READERS = 64
+
     def get_real(self, vrs):
         if self._initial_stale and not self.initialized:
             self._refresh_initial_outputs()
-        out, pos = self._out, self._out_pos
         try:
-            return [out[pos[vr]] for vr in vrs]
-        except (KeyError, TypeError):
-            pass                     # parameters, or a wrong reference: the general path
+            key = tuple(vrs)
+            read = self._readers.get(key)
+        except TypeError:
+            read = False             # the general path names what is wrong
+        if read is None:
+            read = self._reader(key)
+        if read is not False:
+            return read(self._out)
         return self._get("fmi2GetReal", "Real", super().get_real, vrs)
+
+    def _reader(self, key: tuple):
+        """out -> the values of the outputs ``key`` names, or False (not all are outputs)."""
+        try:
+            positions = [self._out_pos[vr] for vr in key]
+        except (KeyError, TypeError):
+            positions = None         # parameters, or a wrong reference: the general path
+        if positions is None:
+            read = False
+        elif len(positions) == 1:
+            p = positions[0]
+
+            def read(out):
+                return [out[p]]
+        elif positions:
+            pick = operator.itemgetter(*positions)
+
+            def read(out):
+                return list(pick(out))
+        else:
+            def read(out):
+                return []
+        if len(self._readers) < self.MAX_READERS:
+            self._readers[key] = read
+        return read
 
     def get_integer(self, vrs):
         return self._get("fmi2GetInteger", "Integer", super().get_integer, vrs)
@@ -191,7 +229,18 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         raise self._access_error("fmi2GetString", vrs, "String")
 
     def set_real(self, vrs, values):
-        self._set("fmi2SetReal", "Real", super().set_real, vrs, values)
+        # inputs (a master sets them every step) go straight into their arrays; anything else,
+        # or a wrong reference, takes the general path, which checks and names it
+        cells = self._input_cells
+        try:
+            for vr, value in zip(vrs, values):
+                name, idx = cells[vr]
+                getattr(self, name)[idx] = value
+        except (KeyError, TypeError):
+            self._set("fmi2SetReal", "Real", super().set_real, vrs, values)
+            return
+        self._initial_stale = True
+        self._inputs_dirty = True
 
     def set_integer(self, vrs, values):
         self._set("fmi2SetInteger", "Integer", super().set_integer, vrs, values)
