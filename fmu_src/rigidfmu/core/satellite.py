@@ -123,9 +123,7 @@ class SatelliteDynamics:
         self.axisymmetric = bool(min(I[1] - I[0], I[2] - I[1]) <= _AXISYMMETRY_RTOL * I[2])
         # the attitude scheme in use (core.attitude), None: choose anew
         self._attitude: FreePrecession | GravityGradientPrecession | TaylorScheme | None = None
-        self.F_ext = np.zeros(3)
-        self.tau_ext = np.zeros(3)
-        self._F, self._tau = [0.0] * 3, [0.0] * 3     # the same loads as plain floats
+        self._F, self._tau = [0.0] * 3, [0.0] * 3     # the loads as plain floats
         self._forced: TaylorOrbit | None = None      # the orbit while a force acts
         self._key = None                             # (free precession, arc): exact_flow_key
         self._span = math.inf                        # the length of the last advance
@@ -246,6 +244,16 @@ class SatelliteDynamics:
         """(F_ext, tau_ext) as plain lists of floats."""
         return self._F, self._tau
 
+    # the loads as arrays, built when the RK right-hand sides ask (a few per step there): a
+    # master may set them every step, and the Taylor schemes take the plain floats
+    @property
+    def F_ext(self) -> np.ndarray:
+        return np.array(self._F)
+
+    @property
+    def tau_ext(self) -> np.ndarray:
+        return np.array(self._tau)
+
     def set_loads(self, F_ext, tau_ext):
         """New inputs, held until the next call. Each touches only what it acts on: a torque
         the attitude (a Taylor series continues from the current state: nothing restarts; the
@@ -256,7 +264,6 @@ class SatelliteDynamics:
         if F == self._F and tau == self._tau:
             return
         self._F, self._tau = F, tau
-        self.F_ext, self.tau_ext = np.array(F), np.array(tau)
         if self.scheme == SCHEME_COUPLED:
             self._rot.invalidate()
             if self._all is not None:
@@ -400,8 +407,8 @@ class SatelliteDynamics:
         """Restore a get_state() of a body with the same parameters (see from_state)."""
         self.t = float(s["t"])
         self.r, self.v = np.array(s["r"], dtype=float), np.array(s["v"], dtype=float)
-        self.F_ext, self.tau_ext = np.array(s["F_ext"], dtype=float), np.array(s["tau_ext"], dtype=float)
-        self._F, self._tau = self.F_ext.tolist(), self.tau_ext.tolist()
+        self._F = [float(x) for x in s["F_ext"]]
+        self._tau = [float(x) for x in s["tau_ext"]]
         self.impacted, self.t_impact = bool(s["impacted"]), float(s["t_impact"])
         self.orbit = KeplerArc.from_state(self.mu, s["epoch"], s["epoch_rp"])
         self._span = math.inf if s["span"] is None else float(s["span"])

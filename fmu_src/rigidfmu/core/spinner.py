@@ -102,8 +102,7 @@ class SpinnerDynamics:
         (J00, J01, J02), (_, J11, J12), _ = self._J_rows
         self._symmetric = J00 == J11 and J01 == 0.0 and J02 == 0.0 and J12 == 0.0   # about the rod
         self.mgL = p.m * p.g * p.L
-        self.tau_ext = np.zeros(3)
-        self._tau = [0.0, 0.0, 0.0]        # tau_ext as plain floats
+        self._tau = [0.0, 0.0, 0.0]        # tau_ext as plain floats (the array: tau_ext)
         R0 = euler_zxz_to_rot(psi0, theta0)
         w0 = initial_body_rate(theta0, omega0, thetadot0, psidot0)
         self._scale_floor = max(abs(omega0), math.sqrt(self.mgL / max(self.J[0, 0], 1e-300)), 1e-3)
@@ -115,17 +114,27 @@ class SpinnerDynamics:
     def _rhs(self, t, w, R):
         # r_g x (R^T F) with r_g = L e3 and R^T F = -m g (third row of R)
         gz = R[2]
-        tau = np.array([self.mgL * gz[1], -self.mgL * gz[0], 0.0]) + self.tau_ext
+        t0, t1, t2 = self._tau
+        tau = np.array([self.mgL * gz[1] + t0, -self.mgL * gz[0] + t1, 0.0 + t2])
         return self.J_inv @ (tau - cross(w, self.J @ w))
 
     def _scale(self, w_old, w_new):
         return np.full(3, self._scale_floor)
 
+    @property
+    def torque(self) -> list:
+        """tau_ext as a plain list of floats."""
+        return self._tau
+
+    @property
+    def tau_ext(self) -> np.ndarray:
+        # built when the RK right-hand side asks: a master may set the torque every step
+        return np.array(self._tau)
+
     def set_torque(self, tau_ext):
         tau = [float(x) for x in tau_ext]
         if tau != self._tau:
             self._tau = tau
-            self.tau_ext = np.array(tau)
             self._rot.invalidate()
             self._flow = None      # a new epoch: the exact flow restarts from the current state
             if self._taylor is not None:
@@ -240,8 +249,7 @@ class SpinnerDynamics:
         """Restore a get_state() of a top with the same parameters (see from_state)."""
         self._scale_floor = float(s["scale_floor"])
         self.t, self.psi = float(s["t"]), float(s["psi"])
-        self.tau_ext = np.array(s["tau_ext"], dtype=float)
-        self._tau = self.tau_ext.tolist()
+        self._tau = [float(x) for x in s["tau_ext"]]
         f = s["flow"]
         if f is None:
             self._flow, self._flow_epoch = None, None

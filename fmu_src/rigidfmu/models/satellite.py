@@ -135,7 +135,7 @@ class SatelliteModel:
         return self.F_ext.tolist() != d.loads[0] or self.tau_ext.tolist() != d.loads[1]
 
     def apply_inputs(self):
-        self.dyn.set_loads(self.F_ext, self.tau_ext)
+        self.dyn.set_loads(self.F_ext.tolist(), self.tau_ext.tolist())   # plain: cheaper
 
     def advance(self, t_end):
         d = self.dyn

@@ -96,10 +96,10 @@ class SpinnerModel:
         self.omega_sleep = sleeping_top_threshold(I1, J[2, 2], p.m, p.g, p.L)
 
     def inputs_differ(self) -> bool:
-        return self.tau_ext.tolist() != self.dyn.tau_ext.tolist()     # plain lists: cheaper
+        return self.tau_ext.tolist() != self.dyn.torque     # plain lists: cheaper
 
     def apply_inputs(self):
-        self.dyn.set_torque(self.tau_ext)
+        self.dyn.set_torque(self.tau_ext.tolist())
 
     def advance(self, t_end):
         self.dyn.advance(t_end)
