@@ -48,11 +48,22 @@ def reference(J, r0, omega0, horizon):
 
 
 def test_gauss_collocation_integrates_polynomials():
-    c, b, A = gauss_collocation(STAGES)
+    c, b, A, P = gauss_collocation(STAGES)
     for k in range(STAGES):          # stage values: exact for degree < s
         np.testing.assert_allclose(A @ c ** k, c ** (k + 1) / (k + 1), rtol=1e-12, atol=1e-15)
     for k in range(2 * STAGES):      # the step's end: Gauss quadrature, exact for degree < 2 s
         assert b @ c ** k == pytest.approx(1.0 / (k + 1), rel=1e-13)
+    # the dense output int_0^s l_j (Legendre coefficients P in x = 2 s - 1), anywhere in the
+    # step: exact for degree < s, and the stage values and the weights at the nodes and the end
+    s = np.array([0.0, 1e-3, 0.1, 0.37, 0.5, 0.83, 1.0])
+    beta = np.polynomial.legendre.legval(2.0 * s - 1.0, P).T          # (len(s), STAGES)
+    for k in range(STAGES):
+        np.testing.assert_allclose(beta @ c ** k, s ** (k + 1) / (k + 1), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(np.polynomial.legendre.legval(2.0 * c - 1.0, P).T, A, atol=1e-15)
+    np.testing.assert_allclose(beta[-1], b, atol=1e-15)
+    for x in np.linspace(-1.0, 1.0, 9):      # the production recurrence against numpy's legval
+        np.testing.assert_allclose(np.array(gravity_gradient._legendre_values(x)) @ P,
+                                   np.polynomial.legendre.legval(x, P), rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize("r0, omega0, horizon", [

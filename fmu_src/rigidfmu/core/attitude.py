@@ -151,8 +151,8 @@ class GravityGradientPrecession:
         return gravity_gradient.steps_for(span, h)
 
     def advance(self, t_stop: float, max_steps=None):
-        self.gg.advance(t_stop, max_steps=max_steps)
-        R, omega = self.gg.attitude()
+        # steps of the scheme's own length, the communication point read from the last one
+        R, omega = self.gg.advance_free(t_stop, max_steps=max_steps)
         _set_attitude(self.rot, t_stop, R, omega)
 
     def steps_estimate(self, t_end: float) -> float:

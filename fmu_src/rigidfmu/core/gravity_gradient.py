@@ -48,18 +48,20 @@ STEP_THETA = 1e-5         # rad: the torque turns the body by at most ~this per 
 
 
 def gauss_collocation(n: int):
-    """(c, b, A) of the n-stage Gauss-Legendre collocation method on [0, 1]:
-    A[i, j] = int_0^{c_i} l_j, b[j] = int_0^1 l_j with l_j the Lagrange polynomials on c."""
+    """(c, b, A, P) of the n-stage Gauss-Legendre collocation method on [0, 1]:
+    A[i, j] = int_0^{c_i} l_j, b[j] = int_0^1 l_j with l_j the Lagrange polynomials on c, and
+    P the Legendre coefficients (in x = 2 s - 1, one column per j) of int_0^s l_j, from which
+    the collocation polynomial gives the solution anywhere in the step (its dense output)."""
     x, w = _legendre.leggauss(n)
     V_inv = np.linalg.inv(_legendre.legvander(x, n - 1))     # column j: l_j in Legendre terms
-    A = np.empty((n, n))
+    P = np.empty((n + 1, n))
     for j in range(n):
-        antiderivative = _legendre.legint(V_inv[:, j], lbnd=-1.0)
-        A[:, j] = 0.5 * _legendre.legval(x, antiderivative)  # ds = dx / 2
-    return 0.5 * (x + 1.0), 0.5 * w, A
+        P[:, j] = 0.5 * _legendre.legint(V_inv[:, j], lbnd=-1.0)   # ds = dx / 2
+    A = _legendre.legval(x, P).T
+    return 0.5 * (x + 1.0), 0.5 * w, A, P
 
 
-_C, _B, _A = gauss_collocation(STAGES)
+_C, _B, _A, _P = gauss_collocation(STAGES)
 _I3 = np.eye(3)
 _EPS = np.zeros((3, 3, 3))                # Levi-Civita: (a x b)_i = eps_ijk a_j b_k
 for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
@@ -107,13 +109,16 @@ class GravityGradientAxisymmetric:
         self.t = self.t0
         self.L = self.R0 @ (J @ self.omega0)
         self.qU = np.array([1.0, 0.0, 0.0, 0.0])
+        # the last step, for its dense output: (t_k, h, L_k, qU_k, stage values of theta' and of
+        # the torque, (16, 3) each); None before the first step
+        self.last: tuple | None = None
 
     def max_step(self) -> float:
         return max_step(self.I1, self.I3, self.mu, self.r_min, float(np.linalg.norm(self.L)),
                         self.step_phase)
 
     def steps_estimate(self, t_end: float) -> float:
-        """The number of steps advance(t_end) takes."""
+        """The number of steps advance(t_end) or advance_free(t_end) takes."""
         return steps_for(t_end - self.t, self.max_step())
 
     def advance(self, t_end: float, max_steps: int | None = None):
@@ -136,6 +141,29 @@ class GravityGradientAxisymmetric:
         for i in range(n):
             t_next = t_end if i == n - 1 else t_start + span * (i + 1) / n
             self._step(t_next - self.t)
+
+    def advance_free(self, t_end: float, max_steps: int | None = None):
+        """(R, omega) at t_end from steps of max_step() that need not end there: a master whose
+        communication points are closer than a step reads them from the last step's
+        collocation polynomial (:meth:`attitude_at`), so a 1 s step costs an interpolation,
+        not a 16-stage step. The scheme itself stays at the end of its last step (>= t_end).
+        More than ``max_steps`` steps raise StepBudgetExceeded before any is taken."""
+        if self.last is None or t_end > self.t:
+            h_max = self.max_step()
+            span = t_end - self.t
+            n = 1 if not (math.isfinite(h_max) and span > 0.0) else max(1, math.ceil(span / h_max))
+            cap = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+            if n > cap:
+                raise StepBudgetExceeded(
+                    f"the gravity-gradient scheme needs {n} steps for {span:g} s, more than {cap}",
+                    self.t, float(n), f"steps of at most {h_max:.2g} s: {STEP_PHASE:g} rad of "
+                    f"precession at |L|/I1 and a turn of at most {STEP_THETA:g} rad by the torque")
+            h = h_max if math.isfinite(h_max) else max(span, 1.0)
+            for _ in range(n):
+                self._step(h)
+            if self.t < t_end:            # rounding of n h: one more step of the rest
+                self._step(t_end - self.t)
+        return self.attitude_at(t_end)
 
     def _step(self, h: float):
         # (16, 3) arrays throughout, with the per-node rotations F_j and hat(r_j) built once
@@ -170,29 +198,78 @@ class GravityGradientAxisymmetric:
             theta = h * (_A @ a)
         dL_end = h * (_B @ torque)
         theta_end = h * (_B @ a)
+        self.last = (t, h, L, self.qU, a, torque)
         # U_{k+1} = F(h) exp(hat theta_end) U_k, as quaternions (kept at unit norm)
-        q = quat_mul(quat_from_rotvec(w * h * axis), quat_mul(quat_from_rotvec(theta_end), self.qU))
-        self.qU = q / math.sqrt(float(q @ q))
+        self.qU = _advance_U(w * h * axis, theta_end, self.qU)
         self.L = L + dL_end
         self.t = t + h
 
     def attitude(self):
         """(R, omega) at the current time."""
-        U = quat_to_rot(self.qU)
-        spin = quat_to_rot(quat_from_rotvec(self.c * (self.t - self.t0) * self.e))
+        return self._attitude(self.t, self.qU, self.L)
+
+    def _attitude(self, t, qU, L):
+        U = quat_to_rot(qU)
+        spin = quat_to_rot(quat_from_rotvec(self.c * (t - self.t0) * self.e))
         R = U @ self.R0 @ spin
-        return R, R.T @ self.L / self.I1 + self.c * self.e
+        return R, R.T @ L / self.I1 + self.c * self.e
+
+    def attitude_at(self, t: float):
+        """(R, omega) at t within the last step, from its collocation polynomial: with
+        s = (t - t_k) / h, theta(s) = h sum_j a_j int_0^s l_j and Delta L(s) = h sum_j tau_j
+        int_0^s l_j (the stage values a_j of theta' and tau_j of the torque), U(t) = F(t)
+        exp(hat theta(s)) U_k. At the step's end this is the step's own result to rounding;
+        inside it the polynomial holds to the method's stage order (16), far below the
+        rounding of a perturbation of ~1e-7 rad per step."""
+        if t == self.t:
+            return self.attitude()
+        t_k, h, L_k, qU_k, a, torque = self.last
+        s = (t - t_k) / h
+        if not -1e-12 <= s <= 1.0 + 1e-12:
+            raise ValueError(f"t = {t!r} is outside the last step [{t_k!r}, {t_k + h!r}]")
+        beta = _legendre_values(2.0 * s - 1.0) @ _P       # int_0^s l_j, j = 0..STAGES-1
+        Om = L_k / self.I1
+        qU = _advance_U((t - t_k) * Om, h * (beta @ a), qU_k)
+        return self._attitude(t, qU, L_k + h * (beta @ torque))
 
     # --- snapshot (FMU state) ---------------------------------------------------------------
     def get_state(self) -> dict:
+        last = self.last
+        if last is not None:
+            t_k, h, L_k, qU_k, a, torque = last
+            last = [t_k, h, L_k.tolist(), qU_k.tolist(), a.tolist(), torque.tolist()]
         return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "mu": self.mu,
                 "r_min": self.r_min, "t0": self.t0,
                 "R0": self.R0.tolist(), "omega0": self.omega0.tolist(), "t": self.t,
-                "L": self.L.tolist(), "qU": self.qU.tolist(), "step_phase": self.step_phase}
+                "L": self.L.tolist(), "qU": self.qU.tolist(), "step_phase": self.step_phase,
+                "last": last}
 
     @classmethod
     def from_state(cls, s: dict, positions) -> "GravityGradientAxisymmetric":
         g = cls(s["I1"], s["I3"], s["e"], s["mu"], positions, s["r_min"], s["t0"], s["R0"],
                 s["omega0"], s["step_phase"])
         g.t, g.L, g.qU = float(s["t"]), np.array(s["L"], dtype=float), np.array(s["qU"], dtype=float)
+        last = s["last"]
+        if last is not None:
+            g.last = (float(last[0]), float(last[1]), np.array(last[2], dtype=float),
+                      np.array(last[3], dtype=float), np.array(last[4], dtype=float),
+                      np.array(last[5], dtype=float))
         return g
+
+
+def _legendre_values(x: float) -> list:
+    """P_0(x) ... P_STAGES(x) by Bonnet's recurrence (k + 1) P_{k+1} = (2k + 1) x P_k - k P_{k-1}
+    (numpy's legval runs a Python loop per coefficient row: 15x slower here)."""
+    values = [1.0, x]
+    p_prev, p = 1.0, x
+    for k in range(1, STAGES):
+        p_prev, p = p, ((2 * k + 1) * x * p - k * p_prev) / (k + 1)
+        values.append(p)
+    return values
+
+
+def _advance_U(phi, theta, qU):
+    """exp(hat phi) exp(hat theta) U as a unit quaternion (phi: the free precession's rotation
+    vector, theta: the torque's)."""
+    q = quat_mul(quat_from_rotvec(phi), quat_mul(quat_from_rotvec(theta), qU))
+    return q / math.sqrt(float(q @ q))
