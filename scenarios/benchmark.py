@@ -146,7 +146,7 @@ def satellite_errors(r, R, t, J, v0):
 
 # Gravity gradient on: no closed form, so the FMU's accuracy is measured over GG_HORIZON against
 # DOP853 at rtol 1e-14 (rtol 1e-13 agrees with it to ~2e-11 rad there), and over the whole orbit
-# by the scheme's own convergence (core, STEP_PHASE 4 against 2). The speed is measured over the
+# by the scheme's own convergence (core, STEP_PHASE against its half). The speed is measured over the
 # whole orbit; DOP853 runs GG_HORIZON at the loosest rtol that is as accurate as the FMU.
 GG_HORIZON = 500.0
 

@@ -103,11 +103,12 @@ def test_the_result_does_not_depend_on_the_communication_step(satellite_fmu):
 def test_halving_the_step_changes_nothing_at_this_accuracy(monkeypatch):
     p = SatelliteParams(m0=0.1, gravity_gradient=True)
     ends = {}
-    for phase in (4.0, 1.0):
+    for phase in (gravity_gradient.STEP_PHASE, gravity_gradient.STEP_PHASE / 4):
         monkeypatch.setattr(gravity_gradient, "STEP_PHASE", phase)
         d = SatelliteDynamics(p, 0.0, LEO, circular(LEO), [1.0, 0.0, 0.0, 0.0], OMEGA0)
         for k in range(1, 201):
             d.advance(10.0 * k)
         assert d._gg is not None                                  # this scheme, not the RK
         ends[phase] = quat_to_rot(d.q)
-    assert rotation_angle(ends[4.0].T @ ends[1.0]) <= 1e-11
+    coarse, fine = ends.values()
+    assert rotation_angle(coarse.T @ fine) <= 1e-11

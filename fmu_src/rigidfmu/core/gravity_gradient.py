@@ -28,8 +28,9 @@ solved by two fixed-point sweeps: the coupling between the two is of the torque'
 Why not a Runge-Kutta method on the whole motion: its truncation error in the precession phase
 has one sign, step after step, and grows linearly (~1e-8 rad after 500 s at tolerance 1e-10);
 here the precession itself is exact and what is integrated oscillates, so its errors do not
-add up. The step spans STEP_PHASE radians of precession, so the torque's stage values (it
-oscillates at twice the precession rate) are resolved to ~1e-7 and its integral to rounding.
+add up. The step spans STEP_PHASE radians of precession: the torque oscillates at twice the
+precession rate, 16 rad per step on 16 nodes, and the attitude agrees with that of steps half
+and twice as long to ~1e-13 rad (500 s and 5000 s in LEO).
 """
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ from .integrators import DEFAULT_MAX_STEPS, StepBudgetExceeded
 from .so3 import hat, quat_from_rotvec, quat_mul, quat_to_rot
 
 STAGES = 16
-STEP_PHASE = 4.0          # radians of precession per step: h |L| / I1
+STEP_PHASE = 8.0          # radians of precession per step: h |L| / I1 (measured: 4, 8, 12 and 16
+                          # agree to 1e-13 rad after 500 s and 5000 s; 24 errs by 2e-9)
 STEP_THETA = 1e-5         # rad: the torque turns the body by at most ~this per step, relative to
                           # the frozen precession, so two fixed-point sweeps converge (error ~theta^2)
 
