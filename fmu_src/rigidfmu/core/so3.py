@@ -96,6 +96,15 @@ def quat_mul(p, q) -> np.ndarray:
                      pw * qz + px * qy - py * qx + pz * qw])
 
 
+def quat_mul4(a, b) -> tuple:
+    """quat_mul on plain floats (a tuple): for per-step code, where numpy's per-call cost
+    exceeds the arithmetic."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def quat_normalize(q) -> np.ndarray:
     """Scale ``q`` to unit norm, with the scalar part made non-negative.
 

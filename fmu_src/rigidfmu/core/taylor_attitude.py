@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 
 from .orbit_step import two_body_coefficients
-from .so3 import rot9_to_quat
+from .so3 import quat_mul4, rot9_to_quat
 from .integrators import StepBudgetExceeded
 from .taylor_control import DEFAULT_MAX_STEPS, local_eps, next_term, step_length
 
@@ -66,13 +66,6 @@ def _norm2(q) -> float:
     """|q|^2 of a quaternion, summed left to right (not sum(): Python 3.12's compensated sum
     would round differently from 3.10/3.11, and the FMUs give the same bits on each)."""
     return q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
-
-
-def quat_mul4(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 def rot_transpose_apply(q, v):
