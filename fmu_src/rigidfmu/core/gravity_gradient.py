@@ -40,7 +40,7 @@ import numpy as np
 from numpy.polynomial import legendre as _legendre
 
 from .integrators import DEFAULT_MAX_STEPS, StepBudgetExceeded
-from .so3 import hat, quat_from_rotvec, quat_mul, quat_to_rot
+from .so3 import hat, quat_from_rotvec, quat_mul, quat_mul4, quat_to_rot, quat_to_rot9, rot_to_quat
 
 STAGES = 16
 STEP_PHASE = 8.0          # radians of precession per step: h |L| / I1 (measured: 4, 8, 12 and 16
@@ -106,6 +106,8 @@ class GravityGradientAxisymmetric:
         self.c = float(self.e @ self.omega0) * (1.0 - self.I3 / self.I1)
         self._k = 3.0 * self.mu * (self.I3 - self.I1)
         self._s0 = self.R0 @ self.e
+        self._e_plain = tuple(self.e.tolist())           # for the dense output (attitude_at)
+        self._qR0 = tuple(rot_to_quat(self.R0).tolist())
         J = self.I1 * np.eye(3) + (self.I3 - self.I1) * np.outer(self.e, self.e)
         # the state: time, inertial angular momentum, U as a unit quaternion
         self.t = self.t0
@@ -200,7 +202,7 @@ class GravityGradientAxisymmetric:
             theta = h * (_A @ a)
         dL_end = h * (_B @ torque)
         theta_end = h * (_B @ a)
-        self.last = (t, h, L, self.qU, a, torque)
+        self.last = (t, h, L, self.qU, np.hstack((a, torque)))
         # U_{k+1} = F(h) exp(hat theta_end) U_k, as quaternions (kept at unit norm)
         self.qU = _advance_U(w * h * axis, theta_end, self.qU)
         self.L = L + dL_end
@@ -222,24 +224,40 @@ class GravityGradientAxisymmetric:
         int_0^s l_j (the stage values a_j of theta' and tau_j of the torque), U(t) = F(t)
         exp(hat theta(s)) U_k. At the step's end this is the step's own result to rounding;
         inside it the polynomial holds to the method's stage order (16), far below the
-        rounding of a perturbation of ~1e-7 rad per step."""
+        rounding of a perturbation of ~1e-7 rad per step. Plain floats: one call per
+        communication point, where numpy's per-call cost would exceed the arithmetic."""
         if t == self.t:
             return self.attitude()
-        t_k, h, L_k, qU_k, a, torque = self.last
+        t_k, h, L_k, qU_k, stages = self.last
         s = (t - t_k) / h
         if not -1e-12 <= s <= 1.0 + 1e-12:
             raise ValueError(f"t = {t!r} is outside the last step [{t_k!r}, {t_k + h!r}]")
-        beta = _legendre_values(2.0 * s - 1.0) @ _P       # int_0^s l_j, j = 0..STAGES-1
-        Om = L_k / self.I1
-        qU = _advance_U((t - t_k) * Om, h * (beta @ a), qU_k)
-        return self._attitude(t, qU, L_k + h * (beta @ torque))
+        # int_0^s l_j (j = 0..STAGES-1) against the stage values: (theta, Delta L) / h
+        th0, th1, th2, dL0, dL1, dL2 = (np.dot(_legendre_values(2.0 * s - 1.0) @ _P, stages) * h).tolist()
+        L0, L1, L2 = L_k.tolist()
+        f = (t - t_k) / self.I1
+        # U = exp(hat (t - t_k) L_k / I1) exp(hat theta) U_k, then R = U R0 exp(c (t - t0) hat e)
+        q = quat_mul4(_rotvec_quat(f * L0, f * L1, f * L2),
+                      quat_mul4(_rotvec_quat(th0, th1, th2), qU_k.tolist()))
+        e0, e1, e2 = self._e_plain
+        g = self.c * (t - self.t0)
+        q = quat_mul4(quat_mul4(q, self._qR0), _rotvec_quat(g * e0, g * e1, g * e2))
+        n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        R = quat_to_rot9((q[0] * n, q[1] * n, q[2] * n, q[3] * n))
+        L0, L1, L2 = L0 + dL0, L1 + dL1, L2 + dL2
+        R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
+        inv_I1, c = 1.0 / self.I1, self.c
+        omega = [(R00 * L0 + R10 * L1 + R20 * L2) * inv_I1 + c * e0,
+                 (R01 * L0 + R11 * L1 + R21 * L2) * inv_I1 + c * e1,
+                 (R02 * L0 + R12 * L1 + R22 * L2) * inv_I1 + c * e2]
+        return np.array(R).reshape(3, 3), np.array(omega)
 
     # --- snapshot (FMU state) ---------------------------------------------------------------
     def get_state(self) -> dict:
         last = self.last
         if last is not None:
-            t_k, h, L_k, qU_k, a, torque = last
-            last = [t_k, h, L_k.tolist(), qU_k.tolist(), a.tolist(), torque.tolist()]
+            t_k, h, L_k, qU_k, stages = last
+            last = [t_k, h, L_k.tolist(), qU_k.tolist(), stages.tolist()]
         return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "mu": self.mu,
                 "r_min": self.r_min, "t0": self.t0,
                 "R0": self.R0.tolist(), "omega0": self.omega0.tolist(), "t": self.t,
@@ -254,8 +272,7 @@ class GravityGradientAxisymmetric:
         last = s["last"]
         if last is not None:
             g.last = (float(last[0]), float(last[1]), np.array(last[2], dtype=float),
-                      np.array(last[3], dtype=float), np.array(last[4], dtype=float),
-                      np.array(last[5], dtype=float))
+                      np.array(last[3], dtype=float), np.array(last[4], dtype=float))
         return g
 
 
@@ -268,6 +285,14 @@ def _legendre_values(x: float) -> list:
         p_prev, p = p, ((2 * k + 1) * x * p - k * p_prev) / (k + 1)
         values.append(p)
     return values
+
+
+def _rotvec_quat(u0: float, u1: float, u2: float) -> tuple:
+    """quat_from_rotvec on plain floats."""
+    t = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    half = 0.5 * t
+    s = 0.5 - t * t / 48.0 if t < 1e-4 else math.sin(half) / t
+    return (math.cos(half), s * u0, s * u1, s * u2)
 
 
 def _advance_U(phi, theta, qU):
