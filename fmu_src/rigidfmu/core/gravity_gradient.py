@@ -133,14 +133,7 @@ class GravityGradientAxisymmetric:
         span = t_end - self.t
         if span <= 0.0:
             return
-        h_max = self.max_step()
-        n = 1 if not math.isfinite(h_max) else max(1, math.ceil(span / h_max))
-        cap = DEFAULT_MAX_STEPS if max_steps is None else max_steps
-        if n > cap:
-            raise StepBudgetExceeded(
-                f"the gravity-gradient scheme needs {n} steps for {span:g} s, more than {cap}",
-                self.t, float(n), f"steps of at most {h_max:.2g} s: {STEP_PHASE:g} rad of "
-                f"precession at |L|/I1 and a turn of at most {STEP_THETA:g} rad by the torque")
+        n, _ = self._steps_within_budget(span, max_steps)
         t_start = self.t
         for i in range(n):
             t_next = t_end if i == n - 1 else t_start + span * (i + 1) / n
@@ -153,21 +146,27 @@ class GravityGradientAxisymmetric:
         not a 16-stage step. The scheme itself stays at the end of its last step (>= t_end).
         More than ``max_steps`` steps raise StepBudgetExceeded before any is taken."""
         if self.last is None or t_end > self.t:
-            h_max = self.max_step()
             span = t_end - self.t
-            n = 1 if not (math.isfinite(h_max) and span > 0.0) else max(1, math.ceil(span / h_max))
-            cap = DEFAULT_MAX_STEPS if max_steps is None else max_steps
-            if n > cap:
-                raise StepBudgetExceeded(
-                    f"the gravity-gradient scheme needs {n} steps for {span:g} s, more than {cap}",
-                    self.t, float(n), f"steps of at most {h_max:.2g} s: {STEP_PHASE:g} rad of "
-                    f"precession at |L|/I1 and a turn of at most {STEP_THETA:g} rad by the torque")
+            n, h_max = self._steps_within_budget(span, max_steps)
             h = h_max if math.isfinite(h_max) else max(span, 1.0)
             for _ in range(n):
                 self._step(h)
             if self.t < t_end:            # rounding of n h: one more step of the rest
                 self._step(t_end - self.t)
         return self.attitude_at(t_end)
+
+    def _steps_within_budget(self, span: float, max_steps: int | None):
+        """(n, h_max): the steps of at most max_step() that cover span; more than
+        ``max_steps`` (DEFAULT_MAX_STEPS if None) raise StepBudgetExceeded."""
+        h_max = self.max_step()
+        n = 1 if not (math.isfinite(h_max) and span > 0.0) else max(1, math.ceil(span / h_max))
+        cap = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+        if n > cap:
+            raise StepBudgetExceeded(
+                f"the gravity-gradient scheme needs {n} steps for {span:g} s, more than {cap}",
+                self.t, float(n), f"steps of at most {h_max:.2g} s: {STEP_PHASE:g} rad of "
+                f"precession at |L|/I1 and a turn of at most {STEP_THETA:g} rad by the torque")
+        return n, h_max
 
     def _step(self, h: float):
         # (16, 3) arrays throughout, with the per-node rotations F_j and hat(r_j) built once
