@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import statistics
 import subprocess
 import sys
@@ -174,6 +175,19 @@ def build_fmus(dest: Path) -> dict:
     """Our FMUs from the current sources, and trivial FMUs with 3 inputs and as many Real outputs."""
     harness.build(dest, quiet=True)
     fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
+    fmus.update(build_trivial_inputs(dest))
+    return fmus
+
+
+def prebuilt_fmus(source: Path, dest: Path) -> dict:
+    """The Satellite and Spinner FMUs of ``source`` (another commit's build/, to measure a change
+    side by side) copied into dest, with trivial FMUs built for them there."""
+    fmus = {}
+    for name in ("Satellite", "Spinner"):
+        fmu = source / f"{name}.fmu"
+        if not fmu.is_file():
+            raise SystemExit(f"--fmu-dir {source}: no {fmu.name} there")
+        fmus[name] = Path(shutil.copy(fmu, dest / fmu.name))
     fmus.update(build_trivial_inputs(dest))
     return fmus
 
@@ -351,13 +365,16 @@ def main(argv=None) -> int:
     parser.add_argument("--satellite-horizon", type=float, default=None,
                         help="simulated time of the satellite cases (default: the case's, 5000 s)")
     parser.add_argument("--repeats", type=int, default=None, help="wall-time repeats (median)")
+    parser.add_argument("--fmu-dir", type=Path, default=None,
+                        help="measure the Satellite.fmu and Spinner.fmu in this directory (e.g. "
+                             "another commit's build/) instead of building the current sources")
     args = parser.parse_args(argv)
     repeats = args.repeats or (1 if args.quick else 3)
     results = dict(available=peers.available(), date=time.strftime("%Y-%m-%d %H:%M"),
                    python=sys.version.split()[0])
     print("peers installed:", results["available"])
     with tempfile.TemporaryDirectory(prefix="peers_") as tmp:
-        fmus = build_fmus(Path(tmp))
+        fmus = build_fmus(Path(tmp)) if args.fmu_dir is None else prebuilt_fmus(args.fmu_dir, Path(tmp))
         if "peers" in args.only:
             print("issue 17: the FMUs next to the peers", flush=True)
             results["peers"] = table_peers(fmus, repeats, args.quick, args.satellite_horizon)
