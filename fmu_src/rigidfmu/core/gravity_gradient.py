@@ -227,6 +227,8 @@ class GravityGradientAxisymmetric:
         communication point, where numpy's per-call cost would exceed the arithmetic."""
         if t == self.t:
             return self.attitude()
+        if self.last is None:
+            raise ValueError(f"t = {t!r}: no step taken yet to interpolate in")
         t_k, h, L_k, qU_k, stages = self.last
         s = (t - t_k) / h
         if not -1e-12 <= s <= 1.0 + 1e-12:
@@ -253,9 +255,9 @@ class GravityGradientAxisymmetric:
 
     # --- snapshot (FMU state) ---------------------------------------------------------------
     def get_state(self) -> dict:
-        last = self.last
-        if last is not None:
-            t_k, h, L_k, qU_k, stages = last
+        last = None
+        if self.last is not None:
+            t_k, h, L_k, qU_k, stages = self.last
             last = [t_k, h, L_k.tolist(), qU_k.tolist(), stages.tolist()]
         return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "mu": self.mu,
                 "r_min": self.r_min, "t0": self.t0,
