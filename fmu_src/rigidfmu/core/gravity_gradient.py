@@ -113,8 +113,8 @@ class GravityGradientAxisymmetric:
         self.t = self.t0
         self.L = self.R0 @ (J @ self.omega0)
         self.qU = np.array([1.0, 0.0, 0.0, 0.0])
-        # the last step, for its dense output: (t_k, h, L_k, qU_k, stage values of theta' and of
-        # the torque, (16, 3) each); None before the first step
+        # the last step, for its dense output: (t_k, h, L_k, qU_k, the stage values of theta' and
+        # of the torque side by side, (16, 6)); None before the first step
         self.last: tuple | None = None
 
     def max_step(self) -> float:
@@ -203,19 +203,17 @@ class GravityGradientAxisymmetric:
         theta_end = h * (_B @ a)
         self.last = (t, h, L, self.qU, np.hstack((a, torque)))
         # U_{k+1} = F(h) exp(hat theta_end) U_k, as quaternions (kept at unit norm)
-        self.qU = _advance_U(w * h * axis, theta_end, self.qU)
+        q = quat_mul(quat_from_rotvec(w * h * axis), quat_mul(quat_from_rotvec(theta_end), self.qU))
+        self.qU = q / math.sqrt(float(q @ q))
         self.L = L + dL_end
         self.t = t + h
 
     def attitude(self):
         """(R, omega) at the current time."""
-        return self._attitude(self.t, self.qU, self.L)
-
-    def _attitude(self, t, qU, L):
-        U = quat_to_rot(qU)
-        spin = quat_to_rot(quat_from_rotvec(self.c * (t - self.t0) * self.e))
+        U = quat_to_rot(self.qU)
+        spin = quat_to_rot(quat_from_rotvec(self.c * (self.t - self.t0) * self.e))
         R = U @ self.R0 @ spin
-        return R, R.T @ L / self.I1 + self.c * self.e
+        return R, R.T @ self.L / self.I1 + self.c * self.e
 
     def attitude_at(self, t: float):
         """(R, omega) at t within the last step, from its collocation polynomial: with
@@ -294,10 +292,3 @@ def _rotvec_quat(u0: float, u1: float, u2: float) -> tuple:
     half = 0.5 * t
     s = 0.5 - t * t / 48.0 if t < 1e-4 else math.sin(half) / t
     return (math.cos(half), s * u0, s * u1, s * u2)
-
-
-def _advance_U(phi, theta, qU):
-    """exp(hat phi) exp(hat theta) U as a unit quaternion (phi: the free precession's rotation
-    vector, theta: the torque's)."""
-    q = quat_mul(quat_from_rotvec(phi), quat_mul(quat_from_rotvec(theta), qU))
-    return q / math.sqrt(float(q @ q))
