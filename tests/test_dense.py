@@ -101,6 +101,36 @@ def test_an_unusable_cell_length_is_refused():
             DenseOutput(rotation(1.0), 0.0, H, [1.0] * 3)
 
 
+@pytest.mark.parametrize("r0, v0", [
+    (R0, [-2183.0, 2183.0, 0.0]),                   # GEO, circular
+    ([7.0e6, 0.0, 0.0], [0.0, 7546.0, 0.0]),        # LEO, circular
+    ([7.0e6, 0.0, 0.0], [0.0, 9500.0, 1000.0]),     # e = 0.9: fast at periapsis
+])
+def test_the_orbits_dense_output_is_the_kepler_flow(r0, v0):
+    """KeplerArc.state (Chebyshev cells of (r, v), summed on plain floats) against the exact
+    flow, at random times, at the cells' ends and at their neighbouring floats; and each cell's
+    plain-float sum against numpy's chebval of the same coefficients."""
+    from rigidfmu.core.orbit import KeplerArc
+    arc = KeplerArc(MU, 0.0, r0, v0)
+    arc.state(0.0)
+    cells = arc._states._dense
+    rng = np.random.default_rng(7)
+    ends = [k * cells.H for k in range(1, 40)]
+    ts = list(rng.uniform(0.0, 40 * cells.H, 400)) + ends + [np.nextafter(t, 0.0) for t in ends] \
+        + [np.nextafter(t, np.inf) for t in ends]
+    for t in ts:
+        r, v = arc.state(float(t))
+        r_ex, v_ex = kepler_flow(np.array(r0, float), np.array(v0, float), MU, float(t))
+        assert np.max(np.abs(np.subtract(r, r_ex))) <= 1e-12 * np.linalg.norm(r_ex)
+        assert np.max(np.abs(np.subtract(v, v_ex))) <= 1e-12 * np.linalg.norm(v_ex)
+        x, rows = cells.rows_at(float(t))
+        C = np.array(rows)
+        by_numpy = [np.polynomial.chebyshev.chebval(x, c) for c in C.T]
+        # the rounding of either sum: ~ (degree + 1) eps times the coefficients' sizes
+        bound = (dense.N + 1) * np.finfo(float).eps * np.sum(np.abs(C), axis=0)
+        assert np.all(np.abs(np.subtract(np.concatenate((r, v)), by_numpy)) <= bound)
+
+
 # --- the FMUs at 1 ms steps, through fmpy ----------------------------------------------------
 
 def test_satellite_at_1_ms_steps_is_the_closed_form(satellite_fmu):

@@ -95,7 +95,9 @@ class DenseOutput:
         self.sample, self.t0, self.H = sample, float(t0), float(H)
         self._rtol, self._scale = rtol, np.asarray(scale, dtype=float)
         self._rate = float(rate)
-        self._leaf = None          # (k, lo, hi, a_cell, b_cell, coefficients) of the last cell used
+        # (k, lo, hi, a_cell, b_cell, coefficients, the same as rows of plain floats) of the
+        # last cell used
+        self._leaf = None
         self._failed: tuple[int | None, set] = (None, set())   # (k, sub-cells of cell k that did not fit)
         self.samples = 0
 
@@ -104,7 +106,7 @@ class DenseOutput:
         leaf = self._leaf_at(t)
         if leaf is None:
             return None
-        _, lo, hi, _, _, C = leaf
+        _, lo, hi, _, _, C, _ = leaf
         # t - lo and hi - t are exact (Sterbenz): x carries no cancellation error of |t|
         x = ((t - lo) - (hi - t)) / (hi - lo)
         basis = [1.0, x]
@@ -113,6 +115,16 @@ class DenseOutput:
             t_prev, t_cur = t_cur, x2 * t_cur - t_prev
             basis.append(t_cur)
         return np.dot(basis, C).tolist()
+
+    def rows_at(self, t: float):
+        """(x, rows): the cell's coordinate of t and its coefficients c_0 .. c_N as tuples of
+        plain floats, for a caller that sums the series itself (a few values: plain floats beat
+        numpy's per-call cost there); None where the fit does not converge."""
+        leaf = self._leaf_at(t)
+        if leaf is None:
+            return None
+        lo, hi = leaf[1], leaf[2]
+        return ((t - lo) - (hi - t)) / (hi - lo), leaf[6]
 
     def _leaf_at(self, t: float):
         """The cell (or sub-cell) whose fit holds t, built if needed; None if none fits."""
@@ -131,7 +143,7 @@ class DenseOutput:
         leaf = self._leaf_at(ts[0])
         if leaf is None or self._leaf_at(ts[-1]) is not leaf:
             return np.array([self(t) for t in ts])
-        _, lo, hi, _, _, C = leaf
+        _, lo, hi, _, _, C, _ = leaf
         ts = np.asarray(ts, dtype=float)
         x = ((ts - lo) - (hi - ts)) / (hi - lo)
         T = np.empty((len(ts), N + 1))
@@ -152,7 +164,7 @@ class DenseOutput:
             if (lo, hi) not in failed:
                 C = self._fit(lo, hi)
                 if C is not None:
-                    return (k, lo, hi, a, b, C)
+                    return (k, lo, hi, a, b, C, tuple(map(tuple, C.tolist())))
                 failed.add((lo, hi))
             mid = lo + 0.5 * (hi - lo)
             if t <= mid:

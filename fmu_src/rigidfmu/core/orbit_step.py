@@ -261,6 +261,25 @@ class TaylorOrbit:
         return (x0, x1, x2), (y0, y1, y2)
 
 
+def _chebyshev_rv(x, rows):
+    """(r, v) from the Chebyshev series sum_k c_k T_k(x) of the six values (rows c_0 .. c_N),
+    T_k by the three-term recurrence T_k+1 = 2 x T_k - T_k-1. Plain floats: at one time per
+    call, numpy's per-call cost was most of the orbit's share of a 1 ms step."""
+    (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5) = rows[0], rows[1]
+    y0, y1, y2 = a0 + b0 * x, a1 + b1 * x, a2 + b2 * x
+    y3, y4, y5 = a3 + b3 * x, a4 + b4 * x, a5 + b5 * x
+    x2, t_prev, t_k = 2.0 * x, 1.0, x
+    for c0, c1, c2, c3, c4, c5 in rows[2:]:
+        t_prev, t_k = t_k, x2 * t_k - t_prev
+        y0 += c0 * t_k
+        y1 += c1 * t_k
+        y2 += c2 * t_k
+        y3 += c3 * t_k
+        y4 += c4 * t_k
+        y5 += c5 * t_k
+    return (y0, y1, y2), (y3, y4, y5)
+
+
 def _dot(a, b) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
@@ -296,9 +315,11 @@ class KeplerDense:
         last = self._last
         if last is not None and last[0] == t:
             return last[1]          # a Taylor step's end is the next one's start: asked twice
-        x = self._dense(t)
-        if x is None:
+        cell = self._dense.rows_at(t)
+        if cell is None:
             x = self._exact(t)
-        rv = (x[0], x[1], x[2]), (x[3], x[4], x[5])
+            rv = (x[0], x[1], x[2]), (x[3], x[4], x[5])
+        else:
+            rv = _chebyshev_rv(*cell)
         self._last = (t, rv)
         return rv
