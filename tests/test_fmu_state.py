@@ -316,6 +316,9 @@ def _same(a, b, path="") -> list:
     if hasattr(a, "__dict__") and not isinstance(a, type):
         if type(a) is not type(b):
             return [path]
+        for held in (a, b):
+            if hasattr(held, "hold"):    # LieDP45: its state as arrays or plain floats, read alike
+                held.x, held.q = held.x, held.q
         keys = set(vars(a)) | set(vars(b))
         return [d for k in sorted(keys) for d in _same(vars(a).get(k), vars(b).get(k), f"{path}.{k}")]
     if isinstance(a, (tuple, list)):

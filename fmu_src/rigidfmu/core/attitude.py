@@ -237,8 +237,7 @@ class TaylorScheme:
             q, w, t_stop = body.q, body.omega, body.t
         # the published quaternion has w >= 0, as everywhere (q and -q are one rotation; the
         # series' own q keeps its sign, so its steps stay continuous)
-        rot.t, rot.x, rot.q = t_stop, np.array(w), np.array(q) if q[0] >= 0.0 else -np.array(q)
-        rot.invalidate()
+        rot.hold(t_stop, w, q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3]))
 
     def steps_estimate(self, t_end: float) -> float:
         return self.body.steps_estimate(t_end)

@@ -98,6 +98,10 @@ class LieDP45:
         self.rtol = float(tol) * LOCAL_ERROR_FRACTION
         self.h_max = h_max
         self.t = float(t0)
+        self._x: np.ndarray | None = None      # see hold()
+        self._x_plain: tuple | None = None
+        self._q: np.ndarray | None = None
+        self._q_plain: tuple | None = None
         self.x = np.array(x0, dtype=float)
         self.q = quat_normalize(q0)
         self.h: float | None = None   # proposed next step; None until the first step
@@ -108,11 +112,47 @@ class LieDP45:
         """Forget the cached derivative, e.g. because an input changed."""
         self._f0 = None
 
+    # The state (x, q) is held as arrays, or as plain floats where another scheme hands it
+    # over after each communication step (hold: a Taylor scheme at 1 ms steps, where numpy's
+    # per-call cost was a large share of the step); the arrays are built when first read.
+    @property
+    def x(self) -> np.ndarray:
+        if self._x is None:
+            self._x, self._x_plain = np.array(self._x_plain, dtype=np.float64), None
+        return self._x
+
+    @x.setter
+    def x(self, value):
+        self._x, self._x_plain = value, None
+
+    @property
+    def q(self) -> np.ndarray:
+        if self._q is None:
+            self._q, self._q_plain = np.array(self._q_plain, dtype=np.float64), None
+        return self._q
+
+    @q.setter
+    def q(self, value):
+        self._q, self._q_plain = value, None
+
+    def hold(self, t: float, x, q):
+        """Take over the state (t, x, q) from another scheme, x and q as plain floats (q a unit
+        quaternion); the cached derivative is forgotten."""
+        self.t, self._f0 = t, None
+        self._x, self._x_plain, self._q, self._q_plain = None, tuple(x), None, tuple(q)
+
+    def plain(self) -> tuple:
+        """(x, q) as sequences of plain floats."""
+        x = self._x_plain if self._x is None else self._x.tolist()
+        q = self._q_plain if self._q is None else self._q.tolist()
+        return x, q
+
     # --- snapshot (FMU state): everything but the right-hand sides, plain JSON-able values ---
     _STATE = ("t", "x", "q", "h", "_f0", "n_steps", "n_rejected", "n_rhs", "rtol", "h_max")
 
     def get_state(self) -> dict:
-        return {"t": self.t, "x": self.x.tolist(), "q": self.q.tolist(), "h": self.h,
+        x, q = self.plain()
+        return {"t": self.t, "x": list(x), "q": list(q), "h": self.h,
                 "_f0": _opt_list(self._f0), "n_steps": self.n_steps,
                 "n_rejected": self.n_rejected, "n_rhs": self.n_rhs, "rtol": self.rtol,
                 "h_max": self.h_max}

@@ -98,7 +98,7 @@ class KeplerArc:
         at t_a (its conic's period bounds the search)."""
         if self.periapsis() > R_earth * (1.0 + 1e-12):
             return None            # the whole conic stays above the surface
-        period = orbit_period(r_a, v_a, self.mu)
+        period = orbit_period(np.asarray(r_a, dtype=float), np.asarray(v_a, dtype=float), self.mu)
         # a closed conic repeats itself: no impact within one revolution means none ever,
         # so the search covers at most one period, in at most 8 chunks (bounded work for
         # any step length)

@@ -132,7 +132,9 @@ class SatelliteDynamics:
         self.t = float(t0)
         # the orbit: r(t) = kepler(r_ep, v_ep, t - t_ep) from the epoch
         self.orbit = KeplerArc(self.mu, self.t, r0, v0)
-        self.r, self.v = self.orbit.r.copy(), self.orbit.v.copy()
+        self._r: tuple = ()                 # r, v as plain floats (see the property r)
+        self._v: tuple = ()
+        self.r, self.v = self.orbit.r, self.orbit.v
         w0 = np.array(omega0, dtype=float)
         self._rot = LieDP45(self._rhs_rot, lambda x: x, self._scale_rot, tol, t0, w0, q0)
         self._all: LieDP45 | None = None   # coupled integrator, created when needed
@@ -272,7 +274,7 @@ class SatelliteDynamics:
         a_ext = self._a_ext()
         if any(F):
             if self._forced is None:
-                self._forced = TaylorOrbit(self.mu, self.t, self.r.tolist(), self.v.tolist(), self.tol,
+                self._forced = TaylorOrbit(self.mu, self.t, list(self._r), list(self._v), self.tol,
                                            a_ext)
             else:
                 self._forced.set_acceleration(a_ext)
@@ -306,16 +308,16 @@ class SatelliteDynamics:
             # the orbit first (it does not depend on the attitude), then the attitude along it
             t_hit = forced.advance(t_end, self.max_steps, self.p.R_earth)
         else:
-            t_hit = self.orbit.first_impact(self.t, t_end, self.p.R_earth, self.r, self.v)
+            t_hit = self.orbit.first_impact(self.t, t_end, self.p.R_earth, self._r, self._v)
         t_stop = t_end if t_hit is None else t_hit
         self._propagator(kind).advance(t_stop, self.max_steps)
         if forced is not None:
-            r, v = forced.r, forced.v
+            self._r, self._v = forced.r, forced.v            # plain floats
         elif kind is TaylorScheme:
-            r, v = self.orbit.state(t_stop)     # the arc's dense output: no Kepler solve per step
+            # the arc's dense output (plain floats): no Kepler solve per step
+            self._r, self._v = self.orbit.state(t_stop)
         else:
-            r, v = self.orbit.at(t_stop)
-        self.r, self.v = np.array(r), np.array(v)
+            self.r, self.v = self.orbit.at(t_stop)
         self.t = t_stop
         if t_hit is not None:
             self._mark_impact(t_hit)
@@ -379,7 +381,7 @@ class SatelliteDynamics:
                        "G": p.G, "M_earth": p.M_earth, "R_earth": p.R_earth,
                        "gravity_gradient": bool(p.gravity_gradient)},
             "tol": self.tol, "scheme": int(self.scheme),
-            "t": self.t, "r": self.r.tolist(), "v": self.v.tolist(),
+            "t": self.t, "r": list(self._r), "v": list(self._v),
             "F_ext": self.F_ext.tolist(), "tau_ext": self.tau_ext.tolist(),
             "impacted": bool(self.impacted), "t_impact": self.t_impact,
             "epoch": epoch, "epoch_rp": epoch_rp,
@@ -414,7 +416,7 @@ class SatelliteDynamics:
         self._span = math.inf if s["span"] is None else float(s["span"])
         self._forced = None
         if s["forced"] is not None:
-            self._forced = TaylorOrbit(self.mu, 0.0, self.r.tolist(), self.v.tolist(), self.tol)
+            self._forced = TaylorOrbit(self.mu, 0.0, list(self._r), list(self._v), self.tol)
             self._forced.set_state(s["forced"])
         rot = self._rot
         rot.set_state(s["rot"])
@@ -434,6 +436,29 @@ class SatelliteDynamics:
             self._all.set_state(a)
 
     # --- outputs ----------------------------------------------------------------------------
+    # r and v are kept as plain floats (a Taylor step at 1 ms sets them every communication
+    # step, where numpy's per-call cost was a large share of the step); arrays when read
+    @property
+    def r(self) -> np.ndarray:
+        return np.array(self._r)
+
+    @r.setter
+    def r(self, value):
+        self._r = tuple(np.asarray(value, dtype=float).tolist())
+
+    @property
+    def v(self) -> np.ndarray:
+        return np.array(self._v)
+
+    @v.setter
+    def v(self, value):
+        self._v = tuple(np.asarray(value, dtype=float).tolist())
+
+    def plain_attitude(self) -> tuple:
+        """(q, omega) as sequences of plain floats."""
+        w, q = self._rot.plain()
+        return q, w
+
     @property
     def q(self):
         return self._rot.q
@@ -449,8 +474,8 @@ class SatelliteDynamics:
 
     def smooth_outputs(self) -> list:
         """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
-        return self._smooth(self.r.tolist(), self.v.tolist(), quat_to_rot9(self.q.tolist()),
-                            self.omega.tolist())
+        w, q = self._rot.plain()
+        return self._smooth(self._r, self._v, quat_to_rot9(q), w)
 
     def _smooth(self, r, v, R, w) -> list:
         # plain floats: with 3-vectors numpy's per-call cost exceeds the arithmetic

@@ -195,14 +195,14 @@ class SpinnerDynamics:
         scheme = self._scheme()
         if not isinstance(scheme, TaylorScheme) and scheme != "rk":
             R, omega, psi = scheme.state(t_end)
-            rot = self._rot
-            rot.t, rot.x, rot.q = t_end, np.array(omega), np.array(rot9_to_quat(R[0] + R[1] + R[2]))
-            rot.invalidate()
+            self._rot.hold(t_end, omega, rot9_to_quat(R[0] + R[1] + R[2]))
             self.psi, self.t = psi, t_end
             return
         if self.max_steps is not None:
-            check_step_budget(self.steps_estimate(t_end), self.max_steps, self.t, t_end - self.t,
-                              float(np.linalg.norm(self._rot.x)), self.tol)
+            estimate = self.steps_estimate(t_end)
+            if estimate > self.max_steps:
+                check_step_budget(estimate, self.max_steps, self.t, t_end - self.t,
+                                  float(np.linalg.norm(self._rot.x)), self.tol)
         if scheme == "rk":
             self._rot.advance(t_end, 0.05 / self._scale_floor, on_step=self._unwrap_psi,
                               max_steps=self.max_steps)
@@ -273,6 +273,11 @@ class SpinnerDynamics:
     def omega(self):
         return self._rot.x
 
+    def plain_attitude(self) -> tuple:
+        """(q, omega) as sequences of plain floats."""
+        w, q = self._rot.plain()
+        return q, w
+
     # Published values, in this order (R row by row); SMOOTH names their positions
     SMOOTH_OUTPUTS = (("R", 9), ("omega", 3), ("p_disk", 3), ("theta", 1), ("psi", 1), ("E", 1),
                       ("L_z", 1))
@@ -282,7 +287,8 @@ class SpinnerDynamics:
 
     def smooth_outputs(self) -> list:
         """The outputs of the current state as one list of floats (order: SMOOTH_OUTPUTS)."""
-        return self._smooth(quat_to_rot9(self.q.tolist()), self.omega.tolist(), self.psi)
+        w, q = self._rot.plain()
+        return self._smooth(quat_to_rot9(q), w, self.psi)
 
     def _smooth(self, R, w, psi) -> list:
         # plain floats: with 3-vectors numpy's per-call cost exceeds the arithmetic

@@ -148,13 +148,13 @@ class SatelliteModel:
     def output_values(self) -> list:
         d = self.dyn
         self.impacted = d.impacted
-        return self.publish(d.smooth_outputs(), d.q.tolist())
+        return self.publish(d.smooth_outputs(), d.plain_attitude()[0])
 
     # the table's Real outputs from the core's smooth outputs and the three the model adds
     _ASSEMBLY = OutputLayout(VARIABLES).assembly(SatelliteDynamics.SMOOTH, ("q", "R_orth_err", "t_impact"))
     _R = SatelliteDynamics.SMOOTH["R"]
 
-    def publish(self, smooth: list, q: list | None = None) -> list:
+    def publish(self, smooth: list, q=None) -> list:
         """The Real outputs in table order from the core's smooth outputs: q (from R unless
         given), R_orth_err and t_impact added."""
         R = smooth[self._R]

@@ -105,13 +105,13 @@ class SpinnerModel:
         self.dyn.advance(t_end)
 
     def output_values(self) -> list:
-        return self.publish(self.dyn.smooth_outputs(), self.dyn.q.tolist())
+        return self.publish(self.dyn.smooth_outputs(), self.dyn.plain_attitude()[0])
 
     # the table's Real outputs from the core's smooth outputs and the two the model adds
     _ASSEMBLY = OutputLayout(VARIABLES).assembly(SpinnerDynamics.SMOOTH, ("q", "R_orth_err"))
     _R = SpinnerDynamics.SMOOTH["R"]
 
-    def publish(self, smooth: list, q: list | None = None) -> list:
+    def publish(self, smooth: list, q=None) -> list:
         """The Real outputs in table order from the core's smooth outputs: q (from R unless
         given) and R_orth_err added."""
         R = smooth[self._R]
