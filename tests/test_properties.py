@@ -79,7 +79,13 @@ def test_kepler_flow_obeys_newtons_law(orbit, t):
     r = lambda s: kepler_flow(r0, v0, MU, s)[0]      # noqa: E731
     rn = np.linalg.norm(r(t))
     h = 2e-3 * math.sqrt(rn ** 3 / MU)               # 0.2 % of the local dynamical time
-    acc = (r(t + h) - 2.0 * r(t) + r(t - h)) / (h * h)
+
+    def second_difference(h):
+        return (r(t + h) - 2.0 * r(t) + r(t - h)) / (h * h)
+
+    # Richardson's extrapolation of h and h/2 removes the difference's own h^2 error, which
+    # alone reached 1.0e-5 for a fast near-radial hyperbola (r0 = 6556 km, 1.75 x circular)
+    acc = (4.0 * second_difference(0.5 * h) - second_difference(h)) / 3.0
     np.testing.assert_allclose(acc, -MU * r(t) / rn ** 3, rtol=0, atol=1e-5 * MU / rn ** 2)
 
 
