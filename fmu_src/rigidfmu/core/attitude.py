@@ -23,13 +23,14 @@ coupled integrator of ``integrator = 1``) is not an attitude scheme.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import gravity_gradient
 from .gravity_gradient import GravityGradientAxisymmetric
-from .so3 import expm_so3, rot9_to_quat
+from .so3 import quat_exp4, quat_mul4, quat_to_rot, rot9_to_quat
 from .taylor_attitude import TaylorAttitude
 
 
@@ -76,6 +77,14 @@ class TorqueFreeAxisymmetric:
         self._L_over_I1 = self._L / self.I1
         self._Lb_over_I1 = self.R0.T @ self._L_over_I1
         self._lam_e = self._lam * self.e
+        # the same on plain floats for attitude(t), evaluated every communication step
+        self._q0 = tuple(rot9_to_quat(self.R0.ravel().tolist()))
+        self._wL = tuple(self._L_over_I1.tolist())
+        self._we = tuple(self._lam_e.tolist())
+        e, b = self.e.tolist(), self._Lb_over_I1.tolist()
+        self._e, self._b = tuple(e), tuple(b)
+        self._exb = (e[1] * b[2] - e[2] * b[1], e[2] * b[0] - e[0] * b[2], e[0] * b[1] - e[1] * b[0])
+        self._edb = e[0] * b[0] + e[1] * b[1] + e[2] * b[2]
 
     @property
     def body_precession_rate(self) -> float:
@@ -87,10 +96,26 @@ class TorqueFreeAxisymmetric:
         return self._L.copy()
 
     def state(self, t: float):
-        """(R(t), omega(t)) with one evaluation of each exponential."""
-        E2 = expm_so3(t * self._lam_e)
-        R = expm_so3(t * self._L_over_I1) @ self.R0 @ E2
-        return R, E2.T @ self._Lb_over_I1 + self._lam_e
+        """(R(t), omega(t)) as arrays (see attitude)."""
+        q, w = self.attitude(t)
+        return quat_to_rot(q), np.array(w)
+
+    def attitude(self, t: float):
+        """(q(t), omega(t)) on plain floats: q = exp(t L_i / (2 I1)) q0 exp(t lam e / 2) as
+        quaternions (the rotations of R(t) above), w >= 0; omega = R0^T L_i / I1 turned by -lam t
+        about e (Rodrigues), plus lam e."""
+        wL, we = self._wL, self._we
+        q = quat_mul4(quat_mul4(quat_exp4(t * wL[0], t * wL[1], t * wL[2]), self._q0),
+                      quat_exp4(t * we[0], t * we[1], t * we[2]))
+        n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if q[0] < 0.0:
+            n = -n
+        th = -self._lam * t
+        c, s = math.cos(th), math.sin(th)
+        (e0, e1, e2), (b0, b1, b2), (x0, x1, x2) = self._e, self._b, self._exb
+        k = self._edb * (1.0 - c) + self._lam
+        return ((q[0] * n, q[1] * n, q[2] * n, q[3] * n),
+                (b0 * c + x0 * s + e0 * k, b1 * c + x1 * s + e1 * k, b2 * c + x2 * s + e2 * k))
 
     def get_state(self) -> dict:
         return {"I1": self.I1, "I3": self.I3, "e": self.e.tolist(), "R0": self.R0.tolist(),
@@ -117,8 +142,8 @@ class FreePrecession:
         self.body = TorqueFreeAxisymmetric.from_inertia(J, rot.R, rot.x, 1e-12) if body is None else body
 
     def advance(self, t_stop: float, max_steps=None):
-        R, omega = self.body.state(t_stop - self.t)
-        _set_attitude(self.rot, t_stop, R, omega)
+        q, omega = self.body.attitude(t_stop - self.t)
+        self.rot.hold(t_stop, omega, q)
 
     def steps_estimate(self, t_end: float) -> float:
         return 0.0                      # an evaluation, not steps

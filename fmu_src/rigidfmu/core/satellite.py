@@ -530,8 +530,8 @@ class SatelliteDynamics:
 
         def sample(t):
             r, v = kepler_flow(r_ep, v_ep, mu, t - t_ep)
-            R, w = body.state(t - t_f)
-            return self._smooth(r.tolist(), v.tolist(), R.ravel().tolist(), w.tolist())
+            q, w = body.attitude(t - t_f)
+            return self._smooth(r.tolist(), v.tolist(), quat_to_rot9(q), w)
 
         # R = exp(t L/I1) R0 exp(t lam e): the attitude turns at most |L|/I1 + |lam|; the orbit
         # at most h / r_p^2 (at periapsis)

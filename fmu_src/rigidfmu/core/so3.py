@@ -96,6 +96,14 @@ def quat_mul(p, q) -> np.ndarray:
                      pw * qz + px * qy - py * qx + pz * qw])
 
 
+def quat_exp4(u0: float, u1: float, u2: float) -> tuple:
+    """quat_from_rotvec on plain floats: the unit quaternion of exp(hat(u))."""
+    t = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    half = 0.5 * t
+    s = 0.5 - t * t / 48.0 if t < 1e-4 else math.sin(half) / t
+    return (math.cos(half), s * u0, s * u1, s * u2)
+
+
 def quat_mul4(a, b) -> tuple:
     """quat_mul on plain floats (a tuple): for per-step code, where numpy's per-call cost
     exceeds the arithmetic."""
