@@ -9,7 +9,7 @@ same messages and call the model hooks at the same places:
   parameter and input, ``validate``, ``start``, ``update_outputs``, finite results;
 - DoStep (:meth:`TableLifecycle._step`, one algorithm for both versions): the call's
   arguments, the inputs' ranges and ``apply_inputs`` (only after inputs were set, and
-  only if ``inputs_differ``), the step budget, the dense output of exact flows or
+  only with what ``changed_inputs`` found changed), the step budget, the dense output of exact flows or
   ``advance``, ``output_values``, finite outputs;
 - FMU state (:meth:`TableLifecycle._get_fmu_state`, ``_set_fmu_state``): the whole
   state as plain JSON values.
@@ -128,12 +128,13 @@ class TableLifecycle:
     def advance(self, t_end: float):
         raise NotImplementedError
 
-    def inputs_differ(self) -> bool:
-        """Whether the inputs differ from those the physics core holds (default: always)."""
-        return True
+    def changed_inputs(self):
+        """The inputs as the physics core takes them if they differ from those it holds, else
+        None (default: always changed, nothing to hand over)."""
+        return ()
 
-    def apply_inputs(self):
-        """Hand the inputs set since the last step to the physics core (default: nothing)."""
+    def apply_inputs(self, inputs):
+        """Hand ``inputs`` (what changed_inputs returned) to the physics core (default: nothing)."""
 
     def output_values(self) -> list:
         """The Real outputs in value-reference order, as floats (self.layout names them)."""
@@ -314,9 +315,10 @@ class TableLifecycle:
             self._check(("input",))
             # a master may set the same values every step (fmpy does): only a change ends the
             # dense output of the flow in use
-            if self.inputs_differ():
+            inputs = self.changed_inputs()
+            if inputs is not None:
                 self._catch_up()         # the old inputs held until now
-                self.apply_inputs()
+                self.apply_inputs(inputs)
             self._inputs_dirty = False
         # the master's clock, not a sum of step sizes: doStep(k h, h) then ends at (k + 1) h to
         # rounding instead of drifting by the rounding of k additions (1e-10 s after 1e5 steps

@@ -3,7 +3,7 @@
 An FMI 2.0 model class combines a model mixin (``rigidfmu.models``: its interface in
 ``VARIABLES`` and its hooks) with :class:`TableSlave` (see ``rigidfmu.fmi2.models``). The
 hooks: ``validate`` (model-specific checks beyond the table's ranges), ``start`` (build the
-physics core object once parameters are final), ``apply_inputs``/``inputs_differ`` (hand
+physics core object once parameters are final), ``changed_inputs``/``apply_inputs`` (hand
 inputs to the core), ``advance`` (integrate to a time) and ``output_values``/``publish``
 (the Real outputs as one list). The step algorithm, the checks and the FMU state are the
 FMI-version-free :class:`~rigidfmu.fmi.lifecycle.TableLifecycle`'s; what is FMI 2.0

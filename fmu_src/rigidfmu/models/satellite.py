@@ -129,13 +129,13 @@ class SatelliteModel:
         mp = self.dyn.mp
         self.m_total, self.r_com, self.J_c = mp.m, mp.com.copy(), mp.J.copy()
 
-    def inputs_differ(self) -> bool:
-        d = self.dyn
+    def changed_inputs(self):
         # plain lists: cheaper than numpy comparisons on 3-vectors (a master may set every step)
-        return self.F_ext.tolist() != d.loads[0] or self.tau_ext.tolist() != d.loads[1]
+        F, tau = self.F_ext.tolist(), self.tau_ext.tolist()
+        return None if (F, tau) == self.dyn.loads else (F, tau)
 
-    def apply_inputs(self):
-        self.dyn.set_loads(self.F_ext.tolist(), self.tau_ext.tolist())   # plain: cheaper
+    def apply_inputs(self, inputs):
+        self.dyn.set_loads(*inputs)
 
     def advance(self, t_end):
         d = self.dyn

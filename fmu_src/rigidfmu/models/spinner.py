@@ -95,11 +95,12 @@ class SpinnerModel:
         I1 = 0.5 * (J[0, 0] + J[1, 1])
         self.omega_sleep = sleeping_top_threshold(I1, J[2, 2], p.m, p.g, p.L)
 
-    def inputs_differ(self) -> bool:
-        return self.tau_ext.tolist() != self.dyn.torque     # plain lists: cheaper
+    def changed_inputs(self):
+        tau = self.tau_ext.tolist()                         # plain lists: cheaper
+        return None if tau == self.dyn.torque else tau
 
-    def apply_inputs(self):
-        self.dyn.set_torque(self.tau_ext.tolist())
+    def apply_inputs(self, inputs):
+        self.dyn.set_torque(inputs)
 
     def advance(self, t_end):
         self.dyn.advance(t_end)
