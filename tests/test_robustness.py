@@ -292,6 +292,24 @@ def expect_refused(fmu, scalar, causality, value, when):
     assert np.all(np.isfinite(outputs))                      # the last good outputs stay readable
 
 
+@pytest.mark.parametrize("later", [{"tau_ext[2]": 1e-4}, {"F_ext[3]": 0.0, "tau_ext[3]": -1e-5}])
+def test_a_non_finite_input_stays_refused_after_finite_ones_are_set(sat, later):
+    """fmi2SetReal's fast path lets finite values into the inputs skip the next step's check;
+    an earlier NaN in another input must still be refused there, and named."""
+    with listening() as log:
+        inst = sat.new()
+        inst.setupExperiment(startTime=0.0)
+        inst.enterInitializationMode()
+        inst.exitInitializationMode()
+        inst.doStep(0.0, 0.1)
+        sat.set(inst, {"tau_ext[1]": float("nan")})
+        sat.set(inst, later)
+        status = status_of(inst.doStep, 0.1, 0.1)
+        inst.freeInstance()
+    assert status == 3, log
+    assert any(s == 3 and "tau_ext[1] = nan" in msg and "valid range" in msg for s, msg in log), log
+
+
 @settings(PROPERTY, max_examples=400)
 @given(case=st.sampled_from(SAT_INVALID), mid_run=st.booleans())
 def test_satellite_invalid_values_are_refused_naming_the_variable(sat, case, mid_run):

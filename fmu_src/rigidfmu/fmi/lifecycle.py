@@ -81,7 +81,8 @@ class TableLifecycle:
         self.initialized = False
         self.discarded = False       # a step stopped half-way: only an FMU state restores it
         self.dyn = None
-        self._inputs_dirty = True    # inputs set since the last step: check and hand them over
+        self._inputs_dirty = True    # inputs set since the last step: hand them over
+        self._inputs_unchecked = True  # ... and check their ranges (see _inputs_set)
         self._behind = False         # dyn lags self.time: the last steps were dense output
         self._dense = None           # (flow key, DenseOutput, finish) of the exact flow in use
         self.layout = OutputLayout(self.VARIABLES)
@@ -148,9 +149,21 @@ class TableLifecycle:
         raise NotImplementedError
 
     # --- checks ---------------------------------------------------------------------------
-    def _check(self, causalities):
-        # fast path (a master may set the inputs every step): where every row is a Real whose
-        # only limit is being finite, a finite sum of all values passes them all at once
+    def _inputs_set(self, checked: bool = False):
+        """Inputs (or the state they act on) were set: hand them over at the next step and check
+        their ranges there, unless the setter ``checked`` them (finite values into inputs whose
+        only limit is being finite, see _inputs_finite_only)."""
+        self._inputs_dirty = True
+        if not checked:
+            self._inputs_unchecked = True
+
+    def _inputs_finite_only(self) -> bool:
+        """Whether every input's only limit is being finite (its values' sum then checks it)."""
+        return self._finite_only(("input",)) is not None
+
+    def _finite_only(self, causalities):
+        """The names of the rows of ``causalities`` if each is a Real whose only limit is being
+        finite, else None (computed once per tuple of causalities)."""
         cache = self.__dict__.setdefault("_finite_only_cache", {})
         names = cache.get(causalities, False)
         if names is False:
@@ -159,6 +172,12 @@ class TableLifecycle:
                 list(dict.fromkeys(v.name for v in rows))
                 if rows and all(v.type == "Real" and v.min is None and v.max is None and v.allowed is None
                                 for v in rows) else None)
+        return names
+
+    def _check(self, causalities):
+        # fast path (a master may set the inputs every step): where every row is a Real whose
+        # only limit is being finite, a finite sum of all values passes them all at once
+        names = self._finite_only(causalities)
         if names is not None:
             total = 0.0
             for name in names:
@@ -290,7 +309,7 @@ class TableLifecycle:
         self.update_outputs()
         self._check_finite(("calculatedParameter", "output"), f"at t = {self.time!r} s")
         self.initialized = True
-        self._inputs_dirty = True
+        self._inputs_set()
 
     def _advance(self, t_end):
         """``advance`` to t_end; a failed integration becomes FmuError (a step budget passes)."""
@@ -312,7 +331,9 @@ class TableLifecycle:
                              f"{self.RECOVER.format(fmi=self.FMI)}")
         self._check_step_args(current_time, step_size)
         if self._inputs_dirty:
-            self._check(("input",))
+            if self._inputs_unchecked:
+                self._check(("input",))
+                self._inputs_unchecked = False
             # a master may set the same values every step (fmpy does): only a change ends the
             # dense output of the flow in use
             inputs = self.changed_inputs()
@@ -467,5 +488,5 @@ class TableLifecycle:
         self._out = out
         self.dyn = dyn
         self.time, self.tolerance, self.initialized, self.discarded = flags
-        self._inputs_dirty = True
+        self._inputs_set()
         self._behind, self._dense = False, None

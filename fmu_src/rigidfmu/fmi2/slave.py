@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime
 import hashlib
+import math
 import operator
 import os
 import uuid
@@ -170,7 +171,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
 
     def _set(self, fn: str, kind: str, write, vrs, values):
         self._initial_stale = True
-        self._inputs_dirty = True
+        self._inputs_set()
         try:
             write(vrs, values)
         except (KeyError, TypeError):
@@ -230,17 +231,20 @@ class TableSlave(TableLifecycle, Fmi2Slave):
 
     def set_real(self, vrs, values):
         # inputs (a master sets them every step) go straight into their arrays; anything else,
-        # or a wrong reference, takes the general path, which checks and names it
+        # or a wrong reference, takes the general path, which checks and names it. Finite
+        # values into inputs whose only limit is being finite need no check at the next step.
         cells = self._input_cells
+        total = 0.0
         try:
             for vr, value in zip(vrs, values):
                 name, idx = cells[vr]
                 getattr(self, name)[idx] = value
+                total += value
         except (KeyError, TypeError):
             self._set("fmi2SetReal", "Real", super().set_real, vrs, values)
             return
         self._initial_stale = True
-        self._inputs_dirty = True
+        self._inputs_set(checked=math.isfinite(total) and self._inputs_finite_only())
 
     def set_integer(self, vrs, values):
         self._set("fmi2SetInteger", "Integer", super().set_integer, vrs, values)

@@ -133,7 +133,7 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
                 if var.causality == "parameter" and self.initialized:
                     raise FmuError(f"{name} is a fixed parameter: it can only be set before "
                                    f"fmi3ExitInitializationMode")
-                self._inputs_dirty = True
+                self._inputs_set()
                 if not dims:
                     setattr(self, name, py_type(value))
                     return
