@@ -127,7 +127,7 @@ def test_the_orbits_dense_output_is_the_kepler_flow(r0, v0):
         C = np.array(rows)
         by_numpy = [np.polynomial.chebyshev.chebval(x, c) for c in C.T]
         # the rounding of either sum: ~ (degree + 1) eps times the coefficients' sizes
-        bound = (dense.N + 1) * np.finfo(float).eps * np.sum(np.abs(C), axis=0)
+        bound = (cells.N + 1) * np.finfo(float).eps * np.sum(np.abs(C), axis=0)
         assert np.all(np.abs(np.subtract(np.concatenate((r, v)), by_numpy)) <= bound)
 
 

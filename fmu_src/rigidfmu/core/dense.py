@@ -26,30 +26,30 @@ second instance reproduces it bit for bit.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
-N = 16                    # polynomial degree; N + 1 samples per cell
+N = 16                    # polynomial degree (the default); N + 1 samples per cell
 EPS = float(np.finfo(float).eps)
 MAX_HALVINGS = 6
-_NODES = [math.cos(math.pi * j / N) for j in range(N + 1)]
 
 
-def _fit_matrix() -> np.ndarray:
-    """M with c = M f for the values f at _NODES (the DCT-I above)."""
-    M = np.empty((N + 1, N + 1))
-    for k in range(N + 1):
-        for j in range(N + 1):
-            w = 0.5 if j in (0, N) else 1.0
-            M[k, j] = (2.0 / N) * w * math.cos(math.pi * j * k / N)
+@functools.lru_cache(maxsize=None)
+def _lobatto(n: int) -> tuple:
+    """(nodes, M) of degree n: the n + 1 Chebyshev-Lobatto points and M with c = M f for the
+    values f there (the DCT-I above)."""
+    nodes = [math.cos(math.pi * j / n) for j in range(n + 1)]
+    M = np.empty((n + 1, n + 1))
+    for k in range(n + 1):
+        for j in range(n + 1):
+            w = 0.5 if j in (0, n) else 1.0
+            M[k, j] = (2.0 / n) * w * math.cos(math.pi * j * k / n)
     M[0] *= 0.5
-    M[N] *= 0.5
-    return M
-
-
-_M = _fit_matrix()
+    M[n] *= 0.5
+    return nodes, M
 
 
 class ExactSampler(NamedTuple):
@@ -89,9 +89,12 @@ class DenseOutput:
     """
     NOISE_FLOOR = 2.0
 
-    def __init__(self, sample, t0: float, H: float, scale, rtol: float = 1e-13, rate: float = 0.0):
+    def __init__(self, sample, t0: float, H: float, scale, rtol: float = 1e-13, rate: float = 0.0,
+                 degree: int = N):
         if not (H > 0.0 and math.isfinite(H)):
             raise ValueError(f"cell length H = {H!r} s must be finite and > 0")
+        self.N = int(degree)
+        self._nodes, self._M = _lobatto(self.N)
         self.sample, self.t0, self.H = sample, float(t0), float(H)
         self._rtol, self._scale = rtol, np.asarray(scale, dtype=float)
         self._rate = float(rate)
@@ -111,7 +114,7 @@ class DenseOutput:
         x = ((t - lo) - (hi - t)) / (hi - lo)
         basis = [1.0, x]
         t_prev, t_cur, x2 = 1.0, x, 2.0 * x
-        for _ in range(N - 1):
+        for _ in range(self.N - 1):
             t_prev, t_cur = t_cur, x2 * t_cur - t_prev
             basis.append(t_cur)
         return np.dot(basis, C).tolist()
@@ -146,10 +149,11 @@ class DenseOutput:
         _, lo, hi, _, _, C, _ = leaf
         ts = np.asarray(ts, dtype=float)
         x = ((ts - lo) - (hi - ts)) / (hi - lo)
-        T = np.empty((len(ts), N + 1))
+        n = self.N
+        T = np.empty((len(ts), n + 1))
         T[:, 0], T[:, 1] = 1.0, x
         x2 = 2.0 * x
-        for j in range(2, N + 1):
+        for j in range(2, n + 1):
             T[:, j] = x2 * T[:, j - 1] - T[:, j - 2]
         return T @ C
 
@@ -176,12 +180,13 @@ class DenseOutput:
     def _fit(self, lo: float, hi: float):
         """The coefficients on [lo, hi], or None if they fail the tail test."""
         half, centre = 0.5 * (hi - lo), 0.5 * (hi + lo)
-        F = np.array([self.sample(centre + half * x) for x in _NODES])
-        self.samples += N + 1
+        n = self.N
+        F = np.array([self.sample(centre + half * x) for x in self._nodes])
+        self.samples += n + 1
         if not np.all(np.isfinite(F)):
             return None
-        C = _M @ F
-        tail = np.abs(C[N - 1]) + np.abs(C[N])
+        C = self._M @ F
+        tail = np.abs(C[n - 1]) + np.abs(C[n])
         # relative to the larger of the given scale and the values themselves (psi grows)
         magnitude = np.maximum(self._scale, np.max(np.abs(F), axis=0))
         phase = self._rate * max(abs(lo - self.t0), abs(hi - self.t0))

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 
-from .dense import DenseOutput, cell_length
+from .dense import DenseOutput
 from .integrators import kepler_flow
 from .integrators import StepBudgetExceeded
 from .taylor_control import DEFAULT_MAX_STEPS, local_eps, next_term, step_length
@@ -284,10 +284,19 @@ def _dot(a, b) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+# The Kepler dense output's cells: degree 8 on cells of 1/8 rad of the fastest motion. Its
+# coefficients fall like J_k(1/16): the tail test's last two are ~6e-15 of |r| (17x inside
+# the 1e-13 it allows) and the first one left out ~1e-19. Half the terms of the default
+# (degree 16 on 2 rad) per evaluation, which every 1 ms step of a Taylor attitude makes;
+# 16 times as many cells, one Kepler solve per node: ~1e3 steps apart even at 0.1 s in LEO.
+KEPLER_DEGREE = 8
+KEPLER_CELL_PHASE = 0.125
+
+
 class KeplerDense:
     """(r, v) of the exact two-body flow from an epoch, interpolated on Chebyshev cells (core.dense:
-    a fixed grid from the epoch, cells of length 2 / rate with rate the orbit's angular rate at
-    periapsis; exact evaluation where a cell does not fit)."""
+    a fixed grid from the epoch, cells of KEPLER_CELL_PHASE / rate with rate the orbit's angular
+    rate at periapsis; exact evaluation where a cell does not fit)."""
 
     def __init__(self, mu, t0, r0, v0):
         self.mu, self.t0 = float(mu), float(t0)
@@ -303,8 +312,8 @@ class KeplerDense:
         e = math.sqrt(max(0.0, 1.0 + 2.0 * energy * hn * hn / (self.mu * self.mu)))
         rp = max(hn * hn / self.mu / (1.0 + e), 1e-3 * rn)
         rate = hn / rp ** 2 + 1e-12
-        self._dense = DenseOutput(self._exact, self.t0, cell_length(rate), [rn] * 3 + [vn] * 3,
-                                  rate=rate)
+        self._dense = DenseOutput(self._exact, self.t0, KEPLER_CELL_PHASE / rate,
+                                  [rn] * 3 + [vn] * 3, rate=rate, degree=KEPLER_DEGREE)
         self._last = None           # (t, (r, v)) of the last call
 
     def _exact(self, t):

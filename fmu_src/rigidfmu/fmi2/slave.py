@@ -79,6 +79,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                 if var.causality == "input" and var.type == "Real" and idx and var.shape != "sym3":
                     self._input_cells[len(self.vars)] = (var.name, idx)
                 self.register_variable(self._scalar_variable(var, scalar, idx, pos))
+        self._finite_inputs = self._inputs_finite_only()   # see set_real
 
     # --- registration ---------------------------------------------------------------------
     def _scalar_variable(self, var: Var, scalar: str, idx: tuple, pos: int | None = None):
@@ -244,7 +245,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             self._set("fmi2SetReal", "Real", super().set_real, vrs, values)
             return
         self._initial_stale = True
-        self._inputs_set(checked=math.isfinite(total) and self._inputs_finite_only())
+        self._inputs_set(checked=self._finite_inputs and math.isfinite(total))
 
     def set_integer(self, vrs, values):
         self._set("fmi2SetInteger", "Integer", super().set_integer, vrs, values)
