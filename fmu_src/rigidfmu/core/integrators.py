@@ -302,22 +302,32 @@ def _stumpff(z: float):
 
 
 def kepler_flow(r0, v0, mu: float, dt: float):
-    """Exact two-body flow: position and velocity ``dt`` after ``(r0, v0)``.
+    """Exact two-body flow: position and velocity ``dt`` after ``(r0, v0)``, as arrays
+    (:func:`kepler_flow_plain` on plain floats)."""
+    r, v = kepler_flow_plain(np.asarray(r0, dtype=float).tolist(), np.asarray(v0, dtype=float).tolist(),
+                             mu, dt)
+    return np.array(r), np.array(v)
+
+
+def kepler_flow_plain(r0, v0, mu: float, dt: float):
+    """Exact two-body flow: position and velocity ``dt`` after ``(r0, v0)`` (sequences of three
+    floats), as tuples of floats.
 
     Universal-variable formulation with Lagrange f and g coefficients (Bate,
     Mueller & White, *Fundamentals of Astrodynamics*, 1971, ch. 4; Curtis,
     *Orbital Mechanics for Engineering Students*, alg. 3.3/3.4), valid for
     elliptic, parabolic, hyperbolic and rectilinear motion. The universal
     Kepler equation is solved with the Laguerre-Conway iteration (Conway,
-    Celest. Mech. 39, 1986), which converges from any starting guess.
+    Celest. Mech. 39, 1986), which converges from any starting guess. Plain floats: the
+    arithmetic is on 3-vectors, where numpy's per-call cost exceeds it.
     """
-    r0 = np.asarray(r0, dtype=float)
-    v0 = np.asarray(v0, dtype=float)
+    x0, x1, x2 = r0
+    y0, y1, y2 = v0
     if dt == 0.0:
-        return r0.copy(), v0.copy()
-    rn = math.sqrt(float(r0 @ r0))
-    sig = float(r0 @ v0) / math.sqrt(mu)        # r.v / sqrt(mu)
-    alpha = 2.0 / rn - float(v0 @ v0) / mu      # 1/a
+        return (x0, x1, x2), (y0, y1, y2)
+    rn = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    sig = (x0 * y0 + x1 * y1 + x2 * y2) / math.sqrt(mu)        # r.v / sqrt(mu)
+    alpha = 2.0 / rn - (y0 * y0 + y1 * y1 + y2 * y2) / mu      # 1/a
     sqmu = math.sqrt(mu)
     if alpha > 0.0:
         # whole revolutions change nothing: keep the anomaly small for accuracy
@@ -363,8 +373,8 @@ def kepler_flow(r0, v0, mu: float, dt: float):
     # = dt - chi^3 S / sqrt(mu) by the Kepler equation, without that difference: for long arcs of
     # near-parabolic orbits it cancelled to 1e-9 relative errors in energy and angular momentum
     g = (sig * chi * chi * C + rn * chi * (1.0 - z * S)) / sqmu
-    r = f * r0 + g * v0
-    r_n = math.sqrt(float(r @ r))
+    r = (f * x0 + g * y0, f * x1 + g * y1, f * x2 + g * y2)
+    r_n = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
     fdot = sqmu / (r_n * rn) * (z * S - 1.0) * chi
     gdot = 1.0 - chi * chi / r_n * C
-    return r, fdot * r0 + gdot * v0
+    return r, (fdot * x0 + gdot * y0, fdot * x1 + gdot * y1, fdot * x2 + gdot * y2)

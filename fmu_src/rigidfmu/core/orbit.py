@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from .dense import DenseOutput, cell_length
-from .integrators import kepler_flow
+from .integrators import kepler_flow, kepler_flow_plain
 from .orbit_step import KeplerDense
 from .so3 import cross
 
@@ -50,6 +50,7 @@ class KeplerArc:
         self.t = float(t)
         self.r = np.array(r, dtype=float)
         self.v = np.array(v, dtype=float)
+        self._rv = (tuple(self.r.tolist()), tuple(self.v.tolist()))     # the same, plain floats
         self.rp: float | None = None     # periapsis radius, computed when first needed
         self._cells: DenseOutput | None = None   # Chebyshev cells of the positions, built when needed
         self._states: KeplerDense | None = None  # ... of (r, v), built when needed
@@ -57,6 +58,10 @@ class KeplerArc:
     def at(self, t: float):
         """(r, v) at time t."""
         return kepler_flow(self.r, self.v, self.mu, t - self.t)
+
+    def at_plain(self, t: float):
+        """(r, v) at time t as tuples of floats."""
+        return kepler_flow_plain(*self._rv, self.mu, t - self.t)
 
     def state(self, t: float):
         """(r, v) at time t as plain floats from Chebyshev cells of the flow (KeplerDense: to
@@ -83,7 +88,7 @@ class KeplerArc:
             # from the epoch, not the current state: the same cells after an FMU state restore
             rp = max(periapsis_radius(self.r, self.v, self.mu), 1e-3 * rn)
             rate = float(np.linalg.norm(cross(self.r, self.v))) / rp ** 2 + 1e-12
-            cells = self._cells = DenseOutput(lambda t: self.at(t)[0].tolist(), self.t,
+            cells = self._cells = DenseOutput(lambda t: list(self.at_plain(t)[0]), self.t,
                                               cell_length(rate), [rn] * 3, rate=rate)
         try:
             r = cells.many(ts)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 from .dense import DenseOutput
-from .integrators import kepler_flow
+from .integrators import kepler_flow_plain
 from .integrators import StepBudgetExceeded
 from .taylor_control import DEFAULT_MAX_STEPS, local_eps, next_term, step_length
 
@@ -317,8 +317,8 @@ class KeplerDense:
         self._last = None           # (t, (r, v)) of the last call
 
     def _exact(self, t):
-        r, v = kepler_flow(self.r0, self.v0, self.mu, t - self.t0)
-        return r.tolist() + v.tolist()
+        r, v = kepler_flow_plain(self.r0, self.v0, self.mu, t - self.t0)
+        return [*r, *v]
 
     def __call__(self, t):
         last = self._last

@@ -31,7 +31,7 @@ import numpy as np
 from . import inertia
 from .attitude import FreePrecession, GravityGradientPrecession, LieGroupRK, TaylorScheme
 from .dense import ExactSampler
-from .integrators import LieDP45, check_step_budget, kepler_flow
+from .integrators import LieDP45, check_step_budget, kepler_flow_plain
 from .layout import Blocks
 from .orbit import KeplerArc
 from .orbit_step import TaylorOrbit
@@ -317,7 +317,7 @@ class SatelliteDynamics:
             # the arc's dense output (plain floats): no Kepler solve per step
             self._r, self._v = self.orbit.state(t_stop)
         else:
-            self.r, self.v = self.orbit.at(t_stop)
+            self._r, self._v = self.orbit.at_plain(t_stop)
         self.t = t_stop
         if t_hit is not None:
             self._mark_impact(t_hit)
@@ -525,13 +525,13 @@ class SatelliteDynamics:
         rate bounds how fast they turn."""
         free, arc = self._attitude, self.orbit
         t_f, body = free.t, free.body
-        t_ep, r_ep, v_ep = arc.t, arc.r, arc.v
+        t_ep, r_ep, v_ep = arc.t, arc.r.tolist(), arc.v.tolist()
         mu = self.mu
 
         def sample(t):
-            r, v = kepler_flow(r_ep, v_ep, mu, t - t_ep)
+            r, v = kepler_flow_plain(r_ep, v_ep, mu, t - t_ep)
             q, w = body.attitude(t - t_f)
-            return self._smooth(r.tolist(), v.tolist(), quat_to_rot9(q), w)
+            return self._smooth(r, v, quat_to_rot9(q), w)
 
         # R = exp(t L/I1) R0 exp(t lam e): the attitude turns at most |L|/I1 + |lam|; the orbit
         # at most h / r_p^2 (at periapsis)
