@@ -322,7 +322,7 @@ class TaylorAttitude:
         om = _horner3(W, s)
         qn = quat_mul4(q0, _horner4(P, s))
         n = 1.0 / math.sqrt(_norm2(qn))
-        qn = tuple(x * n for x in qn)
+        qn = (qn[0] * n, qn[1] * n, qn[2] * n, qn[3] * n)
         F = self._frame                 # the series' frame -> the body frame
         return (qn, om) if F is None else (quat_mul4(qn, self._qV_conj), _apply(F, om))
 
@@ -554,14 +554,13 @@ def _orbit_rate(r, v):
     return math.sqrt(hx * hx + hy * hy + hz * hz) / (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
 
 
-def _gg_orders(body, w, r, v, H, ws):
+def _gg_orders(body, w, r, n, H, ws):
     """How many gravity-gradient torque coefficients matter for a step of at most H: the
     smallest m with |J^-1| tau_max H (Om H)^(m+1) / (m+2)! <= eps |omega|, where tau_max =
-    3 mu (I_max - I_min) / (2 |r|^3) and Om = 2.5 (|omega| + orbit rate) bounds how fast the
-    torque turns (it is quadratic in r_b, which turns at |omega| + the orbit's rate)."""
+    3 mu (I_max - I_min) / (2 |r|^3) and Om = 2.5 (|omega| + n) bounds how fast the torque
+    turns (it is quadratic in r_b, which turns at |omega| + the orbit's rate n)."""
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
     rn = math.sqrt(rn2)
-    n = _orbit_rate(r, v)
     wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     bound = body._K_norm * 3.0 * body.mu * body._dI / (rn2 * rn) * H
     x = 2.5 * (wn + n) * H
@@ -618,7 +617,7 @@ def _series_gravity_gradient(body, w, q, r, v, H):
     # (n h)^5 ~ 1e-15 of the torque for steps up to 1e-3 / n (15 min in LEO)
     n = body._orbit_rate = _orbit_rate(r, v)
     H = min(H, 1e-3 / max(n, 1e-300))
-    m_gg = _gg_orders(body, w, r, v, H, 1.0 / inv_ws)
+    m_gg = _gg_orders(body, w, r, n, H, 1.0 / inv_ws)
     # the torque's coefficients stop at m_gg, so its series need no higher degree (1-2 at 1 ms)
     g_s, k_s = _inverse_powers(r, v, mu, body.a_ext, max(1, min(GG_SERIES_DEGREE, m_gg)))
     RB = [rot_transpose_apply(q, r)]
