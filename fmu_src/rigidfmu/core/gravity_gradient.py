@@ -40,7 +40,7 @@ import numpy as np
 from numpy.polynomial import legendre as _legendre
 
 from .integrators import DEFAULT_MAX_STEPS, StepBudgetExceeded
-from .so3 import hat, quat_from_rotvec, quat_mul, quat_mul4, quat_to_rot, quat_to_rot9, rot_to_quat
+from .so3 import hat, quat_exp4, quat_from_rotvec, quat_mul, quat_mul4, quat_to_rot, quat_to_rot9, rot_to_quat
 
 STAGES = 16
 STEP_PHASE = 8.0          # radians of precession per step: h |L| / I1 (measured: 4, 8, 12 and 16
@@ -236,11 +236,11 @@ class GravityGradientAxisymmetric:
         L0, L1, L2 = L_k.tolist()
         f = (t - t_k) / self.I1
         # U = exp(hat (t - t_k) L_k / I1) exp(hat theta) U_k, then R = U R0 exp(c (t - t0) hat e)
-        q = quat_mul4(_rotvec_quat(f * L0, f * L1, f * L2),
-                      quat_mul4(_rotvec_quat(th0, th1, th2), qU_k.tolist()))
+        q = quat_mul4(quat_exp4(f * L0, f * L1, f * L2),
+                      quat_mul4(quat_exp4(th0, th1, th2), qU_k.tolist()))
         e0, e1, e2 = self._e_plain
         g = self.c * (t - self.t0)
-        q = quat_mul4(quat_mul4(q, self._qR0), _rotvec_quat(g * e0, g * e1, g * e2))
+        q = quat_mul4(quat_mul4(q, self._qR0), quat_exp4(g * e0, g * e1, g * e2))
         n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         R = quat_to_rot9((q[0] * n, q[1] * n, q[2] * n, q[3] * n))
         L0, L1, L2 = L0 + dL0, L1 + dL1, L2 + dL2
@@ -285,10 +285,3 @@ def _legendre_values(x: float) -> list:
         values.append(p)
     return values
 
-
-def _rotvec_quat(u0: float, u1: float, u2: float) -> tuple:
-    """quat_from_rotvec on plain floats."""
-    t = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-    half = 0.5 * t
-    s = 0.5 - t * t / 48.0 if t < 1e-4 else math.sin(half) / t
-    return (math.cos(half), s * u0, s * u1, s * u2)

@@ -78,12 +78,8 @@ def dexpinv(u, w) -> np.ndarray:
 
 
 def quat_from_rotvec(u) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of the rotation ``exp(hat(u))``."""
-    t = math.sqrt(float(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]))
-    half = 0.5 * t
-    # sin(t/2)/t, with its series where t is tiny
-    s = 0.5 - t * t / 48.0 if t < 1e-4 else math.sin(half) / t
-    return np.array([math.cos(half), s * u[0], s * u[1], s * u[2]])
+    """Unit quaternion (w, x, y, z) of the rotation ``exp(hat(u))`` (quat_exp4 as an array)."""
+    return np.array(quat_exp4(float(u[0]), float(u[1]), float(u[2])))
 
 
 def quat_mul(p, q) -> np.ndarray:
@@ -97,9 +93,10 @@ def quat_mul(p, q) -> np.ndarray:
 
 
 def quat_exp4(u0: float, u1: float, u2: float) -> tuple:
-    """quat_from_rotvec on plain floats: the unit quaternion of exp(hat(u))."""
+    """The unit quaternion (w, x, y, z) of exp(hat(u)) on plain floats (per-step code)."""
     t = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
     half = 0.5 * t
+    # sin(t/2)/t, with its series where t is tiny
     s = 0.5 - t * t / 48.0 if t < 1e-4 else math.sin(half) / t
     return (math.cos(half), s * u0, s * u1, s * u2)
 
