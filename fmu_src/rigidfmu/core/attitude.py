@@ -127,12 +127,6 @@ class TorqueFreeAxisymmetric:
                    np.array(s["R0"], dtype=float), np.array(s["omega0"], dtype=float))
 
 
-def _set_attitude(rot, t, R, omega):
-    """Put an attitude computed by an exact scheme into the state rot (quaternion from R)."""
-    rot.t, rot.x, rot.q = t, omega, np.array(rot9_to_quat(R.ravel().tolist()))
-    rot.invalidate()
-
-
 class FreePrecession:
     """The exact torque-free axisymmetric flow from the attitude ``rot`` holds now (the epoch)."""
 
@@ -178,7 +172,7 @@ class GravityGradientPrecession:
     def advance(self, t_stop: float, max_steps=None):
         # steps of the scheme's own length, the communication point read from the last one
         R, omega = self.gg.advance_free(t_stop, max_steps=max_steps)
-        _set_attitude(self.rot, t_stop, R, omega)
+        self.rot.hold(t_stop, omega.tolist(), rot9_to_quat(R.ravel().tolist()))
 
     def steps_estimate(self, t_end: float) -> float:
         return self.gg.steps_estimate(t_end)
