@@ -22,7 +22,8 @@
 
 #define PM_NAME_LIST(X)                                                                      \
     X(log_queue) X(status) X(category) X(msg) X(clear) X(__name__) X(setup_experiment)      \
-    X(_get_fmu_state) X(_set_fmu_state) X(_fmu_state_to_bytes) X(_fmu_state_from_bytes)
+    X(_get_fmu_state) X(_set_fmu_state) X(_fmu_state_to_bytes) X(_fmu_state_from_bytes)      \
+    X(output_refs) X(_out)
 
 PM_NAMES(PM_NAME_LIST);
 
@@ -112,6 +113,7 @@ static const PmPhase *phase_of(const PmInstance *c, unsigned bit, int *index)
 
 int pm_enter(PmInstance *c, const char *fn, unsigned allowed, int *st)
 {
+    c->out.valid = 0; /* any call may change the outputs (a getter restores it) */
     if (c->state == c->fatal.bit) {
         *st = PM_FATAL;
         return 0;
@@ -215,6 +217,7 @@ void pm_drain(PmInstance *c)
 int pm_finish(PmInstance *c, const char *fn, int failed)
 {
     int st = PM_OK;
+    c->out.valid = 0;
     char *trace = NULL;
     if (failed) {
         int fs = pe_take_exception(c->errbuf, sizeof c->errbuf, fn, 0, c->logging_on ? &trace : NULL);
@@ -305,6 +308,92 @@ done:
     return ok;
 }
 
+static void outputs_free(PmOutputs *o)
+{
+    free(o->vals);
+    free(o->pos);
+    free(o->count);
+    memset(o, 0, sizeof *o);
+}
+
+/* The table of obj.output_refs (GIL held): 1, also for a model without one
+ * (no copy then) or with one this layer cannot use; 0 when out of memory. */
+static int outputs_setup(PmInstance *c)
+{
+    PmOutputs *o = &c->out;
+    outputs_free(o);
+    PyObject *refs = py.PyObject_GetAttr(c->obj, N.output_refs);
+    Py_ssize_t k = refs ? py.PyList_Size(refs) : -1; /* a list of 3-tuples of ints */
+    long (*rows)[3] = k > 0 ? calloc((size_t)k, sizeof *rows) : NULL;
+    long top = -1, end = 0;
+    int usable = rows != NULL, ok = !(k > 0 && !rows);
+    for (Py_ssize_t i = 0; usable && i < k; i++) {
+        PyObject *row = py.PyList_GetItem(refs, i); /* borrowed, as the items below */
+        usable = row && py.PyTuple_Size(row) == 3;
+        for (Py_ssize_t j = 0; usable && j < 3; j++) {
+            PyObject *x = py.PyTuple_GetItem(row, j);
+            rows[i][j] = x ? py.PyLong_AsLong(x) : -1;
+            usable = x && !py.PyErr_Occurred() && rows[i][j] >= 0 && rows[i][j] < (1L << 24);
+        }
+        if (!usable) break;
+        if (rows[i][0] > top) top = rows[i][0];
+        if (rows[i][1] + rows[i][2] > end) end = rows[i][1] + rows[i][2];
+    }
+    py.PyErr_Clear();
+    PE_DECREF(refs);
+    if (usable && end > 0) {
+        o->n_refs = (size_t)top + 1;
+        o->vals = calloc((size_t)end, sizeof *o->vals);
+        o->pos = malloc(o->n_refs * sizeof *o->pos);
+        o->count = calloc(o->n_refs, sizeof *o->count);
+        if (o->vals && o->pos && o->count) {
+            o->n = (size_t)end;
+            for (size_t r = 0; r < o->n_refs; r++) o->pos[r] = -1;
+            for (Py_ssize_t i = 0; i < k; i++) {
+                o->pos[rows[i][0]] = (int32_t)rows[i][1];
+                o->count[rows[i][0]] = (uint32_t)rows[i][2];
+            }
+        } else {
+            outputs_free(o);
+            ok = 0;
+        }
+    }
+    free(rows);
+    return ok;
+}
+
+void pm_capture_outputs(PmInstance *c)
+{
+    PmOutputs *o = &c->out;
+    o->valid = 0;
+    if (!o->n) return;
+    PyObject *seq = py.PyObject_GetAttr(c->obj, N._out);
+    if (seq && py.PyList_Size(seq) == (Py_ssize_t)o->n) {
+        size_t i = 0;
+        for (; i < o->n; i++) {
+            double v = py.PyFloat_AsDouble(py.PyList_GetItem(seq, (Py_ssize_t)i));
+            if (v == -1.0 && py.PyErr_Occurred()) break;
+            o->vals[i] = v;
+        }
+        o->valid = i == o->n;
+    }
+    py.PyErr_Clear();
+    PE_DECREF(seq);
+}
+
+/* The values of vr[] from the copy, if it holds all of them and exactly n values. */
+static int outputs_serve(const PmOutputs *o, const uint32_t vr[], size_t nvr, double out[], size_t n)
+{
+    size_t k = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        uint32_t r = vr[i];
+        if (r >= o->n_refs || o->pos[r] < 0 || k + o->count[r] > n) return 0;
+        memcpy(out + k, o->vals + o->pos[r], o->count[r] * sizeof *out);
+        k += o->count[r];
+    }
+    return k == n;
+}
+
 int pm_start(PmInstance *c, const char *resources_dir, const char *base_name,
              const char *instance_name, int visible, const char *fn, PmNames *names)
 {
@@ -327,6 +416,7 @@ int pm_start(PmInstance *c, const char *resources_dir, const char *base_name,
         pm_log(c, PM_ERROR, "%s: %s", fn, c->errbuf);
         emit_trace(c, trace);
     }
+    if (ok && !(ok = outputs_setup(c))) pm_log(c, PM_ERROR, "%s: out of memory", fn);
     if (ok) {
         pm_drain(c);
     } else {
@@ -352,6 +442,7 @@ void pm_stop(PmInstance *c, PmNames *names)
 
 void pm_release_memory(PmInstance *c)
 {
+    outputs_free(&c->out);
     free(c->strbuf);
     c->strbuf = NULL;
     c->strbuf_cap = 0;
@@ -638,8 +729,12 @@ static PyObject *strings_in(PmInstance *c, const char *fn, const char *const v[]
 int pm_get_values(PmInstance *c, const char *fn, unsigned allowed, PyObject *method, PmType type,
                   const uint32_t vr[], size_t nvr, void *values, size_t n)
 {
-    int st;
+    int st, copied = c->out.valid;
     if (!begin_access(c, fn, allowed, vr, nvr, values, n, &st)) return st;
+    if (type == PM_FLOAT64 && copied && outputs_serve(&c->out, vr, nvr, values, n)) {
+        c->out.valid = 1;
+        return pm_settle(c, PM_OK, 0);
+    }
     PyGILState_STATE g = py.PyGILState_Ensure();
     PyObject *seq = get_list(c, fn, method, vr, nvr, n, &st);
     if (seq) {
@@ -653,6 +748,7 @@ int pm_get_values(PmInstance *c, const char *fn, unsigned allowed, PyObject *met
         PE_DECREF(seq);
     }
     py.PyGILState_Release(g);
+    if (st <= PM_WARNING) c->out.valid = copied; /* a getter changes no output */
     return pm_settle(c, st, 0);
 }
 

@@ -42,6 +42,22 @@ typedef struct {
  * message as plain text. owner: the API file's instance. */
 typedef void (*PmEmit)(const void *owner, int status, const char *category, const char *msg);
 
+/* The Real outputs as of the last completed step, for the getters (see
+ * pm_capture_outputs). A model that offers obj.output_refs, a list of
+ * (value reference, position, number of values), keeps its Real outputs in
+ * the list obj._out at those positions and changes them only inside its own
+ * methods; the layer copies that list after a completed step and answers a
+ * getter that asks only for those references from the copy, until any other
+ * call reaches the instance. */
+typedef struct {
+    double *vals;   /* obj._out */
+    size_t n;       /* its length; 0: the model offers no output_refs */
+    int32_t *pos;   /* value reference -> position in vals, -1: not an output */
+    uint32_t *count; /* value reference -> number of values there */
+    size_t n_refs;  /* entries of pos and count: the largest reference + 1 */
+    int valid;
+} PmOutputs;
+
 typedef struct {
     PyObject *cls;
     PyObject *kwargs; /* the constructor's keyword arguments, kept for Reset */
@@ -57,6 +73,7 @@ typedef struct {
     double time; /* last successful communication point */
     int holds_thread_ref;
     pthread_t creator;
+    PmOutputs out;
     char *strbuf; /* backing store of the strings a string getter returns */
     size_t strbuf_cap;
     /* The text of the last Python failure: written without heap memory, so a
@@ -157,6 +174,10 @@ int pm_step_args(PmInstance *c, const char *fn, double t, double h);
 
 /* GIL held: obj.name(t, h), the model's do_step. New reference or NULL. */
 PyObject *pm_call_step(PmInstance *c, PyObject *name, double t, double h);
+
+/* GIL held, after a completed step: the copy of the model's Real outputs
+ * that the getters answer from (nothing if the model offers none). */
+void pm_capture_outputs(PmInstance *c);
 
 /* A function the FMU does not provide: PM_ERROR naming why (PM_FATAL after a fatal). */
 int pm_unsupported(PmInstance *c, const char *fn, const char *why);

@@ -406,6 +406,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint,
         PE_DECREF(r);
     }
     st = (fmi2Status)pm_finish(c, fn, !returned || truth < 0);
+    if (returned && truth > 0 && st <= fmi2Warning) pm_capture_outputs(c);
     py.PyGILState_Release(g);
     /* Only a false return value discards; a model that raised with
      * fmi_status <= warning completed the step. */

@@ -535,6 +535,7 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 currentCommunicationPoint,
         }
         PE_DECREF(r);
     }
+    if (r && !discarded && st <= fmi3Warning) pm_capture_outputs(c);
     py.PyGILState_Release(g);
     if (discarded || st == fmi3Discard) {
         /* FMI 3.0 has no stepFailed state: the FMU stays in Step Mode at the

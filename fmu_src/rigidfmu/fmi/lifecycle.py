@@ -16,7 +16,10 @@ same messages and call the model hooks at the same places:
 
 A model implements ``output_values``: its Real outputs as one list of floats in
 value-reference order (``OutputLayout`` of its table names the positions). That list,
-``self._out``, is the only copy of the Real outputs: both adapters' getters read it.
+``self._out``, is the only copy of the Real outputs: both adapters' getters read it, and
+the native layer copies it after every completed step, so that the getters of a master that
+reads the outputs step after step need not call Python (each adapter's ``output_refs``
+lists (value reference, position in ``self._out``, number of values) for that copy).
 Where the core offers an exact flow, fine communication steps interpolate it
 (``publish`` turns the interpolated values into the outputs; see :mod:`rigidfmu.core.dense`).
 

@@ -80,6 +80,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
                     self._input_cells[len(self.vars)] = (var.name, idx)
                 self.register_variable(self._scalar_variable(var, scalar, idx, pos))
         self._finite_inputs = self._inputs_finite_only()   # see set_real
+        self.output_refs = [(vr, pos, 1) for vr, pos in self._out_pos.items()]
 
     # --- registration ---------------------------------------------------------------------
     def _scalar_variable(self, var: Var, scalar: str, idx: tuple, pos: int | None = None):

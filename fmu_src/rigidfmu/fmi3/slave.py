@@ -97,6 +97,9 @@ class TableSlave3(TableLifecycle, Fmi3Slave):
             if var.unit is not None and var.unit not in units:
                 units.append(var.unit)
         self.register_units([Unit(u, **UNITS[u]) for u in units])
+        slices = self.layout.slices
+        self.output_refs = [(vr, slices[v.name].start, slices[v.name].stop - slices[v.name].start)
+                            for vr, v in self.vars.items() if v.name in slices]
 
     # --- registration ---------------------------------------------------------------------
     def _refuse_setting(self, name, causality):
