@@ -333,7 +333,7 @@ static int outputs_setup(PmInstance *c)
         for (Py_ssize_t j = 0; usable && j < 3; j++) {
             PyObject *x = py.PyTuple_GetItem(row, j);
             rows[i][j] = x ? py.PyLong_AsLong(x) : -1;
-            usable = x && !py.PyErr_Occurred() && rows[i][j] >= 0 && rows[i][j] < (1L << 24);
+            usable = x && !py.PyErr_Occurred() && rows[i][j] >= 0 && rows[i][j] < (1L << 16);
         }
         if (!usable) break;
         if (rows[i][0] > top) top = rows[i][0];
