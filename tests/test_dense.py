@@ -157,11 +157,14 @@ def test_satellite_at_1_ms_steps_is_the_closed_form(satellite_fmu):
 
 
 @pytest.mark.parametrize("omega0", [math.pi, 6 * math.pi], ids=["pi (axis swings to 170 deg)", "6 pi"])
-def test_spinner_at_1_ms_steps_agrees_with_direct_evaluation(spinner_fmu, omega0):
+@pytest.mark.parametrize("h", [1e-3, 1e-2], ids=["1 ms", "10 ms"])
+def test_spinner_at_fine_steps_agrees_with_direct_evaluation(spinner_fmu, omega0, h):
+    """Both steps interpolate (the spinner's cells are 8 rad long: 10 ms steps are ~40-100 per
+    cell), the 0.5 s steps evaluate the flow."""
     start = {"omega0": omega0}
-    fine = simulate(spinner_fmu, 8.0, 1e-3, start=start)
+    fine = simulate(spinner_fmu, 8.0, h, start=start)
     coarse = simulate(spinner_fmu, 8.0, 0.5, start=start)          # one flow evaluation per step
-    idx = [int(round(t / 1e-3)) for t in coarse["time"]]
+    idx = [int(round(t / h)) for t in coarse["time"]]
     assert np.allclose(fine["time"][idx], coarse["time"], rtol=0, atol=1e-12)
     w_scale = np.abs(vec(coarse, "omega")).max()
     assert np.abs(mat(fine, "R")[idx] - mat(coarse, "R")).max() <= 1e-12
@@ -170,11 +173,12 @@ def test_spinner_at_1_ms_steps_agrees_with_direct_evaluation(spinner_fmu, omega0
         assert np.abs(fine[angle][idx] - coarse[angle]).max() <= 1e-11, angle
     # psi is continuous (fast near the lowest point, but no 2 pi jumps) and theta's range is
     # the closed form's nutation band
-    assert np.abs(np.diff(fine["psi"])).max() < 0.05
+    assert np.abs(np.diff(fine["psi"])).max() < 50.0 * h
     top = LagrangeTop(I1=mat(fine, "J_o")[0][0, 0], I3=mat(fine, "J_o")[0][2, 2], mgL=1.0 * 9.81 * 2.0,
                       omega3=omega0, theta0=math.radians(30.0))
     theta_max = max(math.acos(top.u1), math.acos(top.u2))
-    assert fine["theta"].max() == pytest.approx(theta_max, abs=1e-6)
+    # (the largest sampled theta misses the band's edge by ~ theta'' (h / 2)^2 / 2)
+    assert fine["theta"].max() == pytest.approx(theta_max, abs=1e-6 if h < 5e-3 else 1e-4)
     E = fine["E"]
     assert np.max(np.abs(E / E[0] - 1.0)) <= 1e-12
 
@@ -226,11 +230,13 @@ def python_instance(model, start):
 @pytest.mark.parametrize("model, start", [("Satellite", {"m0": 0.1}), ("Spinner", {"omega0": 2 * math.pi})])
 @pytest.mark.parametrize("reset_inputs, t_start", [(False, 0.0), (True, 0.0), (False, 900.0)],
                          ids=["inputs untouched", "zero inputs set every step", "late in a long run"])
-def test_fine_steps_interpolate_instead_of_evaluating(model, start, reset_inputs, t_start):
+@pytest.mark.parametrize("h", [1e-3, 1e-2], ids=["1 ms", "10 ms"])
+def test_fine_steps_interpolate_instead_of_evaluating(model, start, reset_inputs, t_start, h):
     """In the Python classes (no timing): 2,000 steps of 1 ms cost a few cells of N + 1
-    evaluations each, not 2,000 evaluations of the flow; a master that sets the same input
-    values at every step (as fmpy does) does not change that, nor does a flow phase of
-    thousands of radians (whose rounding the tail test must tolerate)."""
+    evaluations each, not 2,000 evaluations of the flow (at 10 ms, fewer than one per step);
+    a master that sets the same input values at every step (as fmpy does) does not change
+    that, nor does a flow phase of thousands of radians (whose rounding the tail test must
+    tolerate)."""
     inst = python_instance(model, start)
     torque = [vr for vr, v in inst.vars.items() if v.name.startswith("tau_ext")]
     advanced = []                                    # direct evaluations of the flow
@@ -239,13 +245,14 @@ def test_fine_steps_interpolate_instead_of_evaluating(model, start, reset_inputs
     if t_start:
         inst.do_step(0.0, t_start)                   # one long step: evaluated directly
         advanced.clear()
-    for k in range(2000):
+    n = 2000
+    for k in range(n):
         if reset_inputs:
             inst.set_real(torque, [0.0, 0.0, 0.0])
-        inst.do_step(t_start + k * 1e-3, 1e-3)
+        inst.do_step(t_start + k * h, h)
     cells = inst._dense[1]
-    assert cells.samples <= (2.0 / cells.H + 2) * (dense.N + 1)
-    assert cells.samples < 500
+    assert cells.samples <= (n * h / cells.H + 2) * (cells.N + 1)
+    assert cells.samples < (n / 4 if h < 5e-3 else n)
     assert len(advanced) == (0 if t_start else 1)    # the first step, which sets the flow up
 
 

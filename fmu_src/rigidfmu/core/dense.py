@@ -59,20 +59,26 @@ class ExactSampler(NamedTuple):
     ``finish(values)`` (None: the values are the outputs already) turns interpolated samples
     into the core's smooth outputs; ``t0`` is the grid origin (the flow's epoch, so a restored
     state builds the same cells), ``rate`` bounds how fast the values turn (rad/s) and
-    ``scale`` gives each sampled value's typical magnitude (the tail test's reference)."""
+    ``scale`` gives each sampled value's typical magnitude (the tail test's reference).
+    ``phase`` (w H) and ``degree`` size the cells: the defaults, 2 rad and 16, or longer cells
+    of a higher degree for a flow whose samples are dear (fewer samples per radian)."""
     t0: float
     rate: float
     sample: Callable[[float], list]
     scale: Sequence[float]
     finish: Callable[[list], list] | None = None
+    phase: float = 2.0
+    degree: int = N
 
     def dense_output(self) -> "DenseOutput":
-        return DenseOutput(self.sample, self.t0, cell_length(self.rate), self.scale, rate=self.rate)
+        return DenseOutput(self.sample, self.t0, cell_length(self.rate, self.phase), self.scale,
+                           rate=self.rate, degree=self.degree)
 
 
-def cell_length(rate: float) -> float:
-    """H for outputs that turn at most ``rate`` rad/s: w H = 2, the regime described above."""
-    return 2.0 / rate
+def cell_length(rate: float, phase: float = 2.0) -> float:
+    """H for outputs that turn at most ``rate`` rad/s: w H = phase (2: the regime described
+    above; at degree N the tail test sees about J_(N-1)(phase / 2) + J_N(phase / 2))."""
+    return phase / rate
 
 
 class DenseOutput:

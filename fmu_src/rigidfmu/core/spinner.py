@@ -34,6 +34,13 @@ SCHEME_EXACT = 0     # the exact Lagrange-top flow where it applies, Taylor seri
                      # (a torque input, a disk without symmetry: core.taylor_attitude)
 SCHEME_RK = 1        # DP5(4)-RKMK throughout (the general, plain scheme)
 TWO_PI = 2.0 * math.pi
+# The dense output's cells of the exact flow: 8 rad of its fastest motion at degree 24 (the
+# tail test's last two coefficients ~ J_23(4) + J_24(4) = 3e-16 of the scale, 300x inside the
+# 1e-13 it allows) instead of 2 rad at degree 16: a sample of the Lagrange-top flow costs
+# ~0.1 ms, so 25 samples per 8 rad instead of 17 per 2 rad take 60 % off their share of a 1 ms
+# step, and 10 ms steps (60 per cell for a top at 4 pi rad/s) interpolate too
+DENSE_PHASE = 8.0
+DENSE_DEGREE = 24
 
 
 @dataclass
@@ -346,4 +353,4 @@ class SpinnerDynamics:
         w_max = math.sqrt(2.0 * T_max / min(J[0][0], J[2][2]))
         rate = w_max + 2.0 * flow.lam + 1e-9
         scale = S.fill({"R": 1.0, "omega": w_max + 1e-300, "psi": 1e11})
-        return ExactSampler(flow.t0, rate, sample, scale, finish)
+        return ExactSampler(flow.t0, rate, sample, scale, finish, DENSE_PHASE, DENSE_DEGREE)
