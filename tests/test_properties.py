@@ -95,6 +95,11 @@ bodies = st.tuples(st.floats(0.1, 10.0), st.floats(0.05, 1.9), unit_vectors, uni
                    st.tuples(*[st.floats(-10.0, 10.0)] * 3).map(np.array))
 
 
+def size(v) -> float:
+    """|v| without underflow (norm() squares: a rate of 1e-276 rad/s had size 0)."""
+    return math.hypot(*v)
+
+
 def body_of(I1, ratio, e, axis, omega0):
     R0 = expm_so3(2.0 * axis)
     return TorqueFreeAxisymmetric(I1, ratio * I1, e, R0, omega0)
@@ -110,14 +115,16 @@ def test_free_body_conserves_and_composes(spec, t1, t2):
     R1, w1 = body.state(t1)
     phase = 1.0 + np.linalg.norm(body.omega0) * (abs(t1) + abs(t2))
     assert orthogonality_error(R1) <= 1e-13
-    assert np.linalg.norm(R1 @ J @ w1 - L0) <= 1e-13 * phase * (np.linalg.norm(L0) + 1e-300)
+    # R and omega share the body angle lam t: L stays at rounding, whatever the phase (it
+    # drifted by ~2e-16 of the phase while R's angle came from a rounded vector's norm)
+    assert size(R1 @ J @ w1 - L0) <= 1e-14 * (size(L0) + 1e-300)
     assert abs(0.5 * w1 @ J @ w1 - T0) <= 1e-13 * (T0 + 1e-300)
-    assert abs(body.e @ w1 - body.e @ body.omega0) <= 1e-13 * (np.linalg.norm(body.omega0) + 1e-300)
+    assert abs(body.e @ w1 - body.e @ body.omega0) <= 1e-13 * (size(body.omega0) + 1e-300)
     later = TorqueFreeAxisymmetric(body.I1, body.I3, body.e, R1, w1)
     R2, w2 = later.state(t2)
     R12, w12 = body.state(t1 + t2)
     assert np.max(np.abs(R2 - R12)) <= 1e-13 * phase
-    assert np.max(np.abs(w2 - w12)) <= 1e-13 * phase * (np.linalg.norm(body.omega0) + 1e-300)
+    assert np.max(np.abs(w2 - w12)) <= 1e-13 * phase * (size(body.omega0) + 1e-300)
 
 
 @FLOWS

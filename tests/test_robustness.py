@@ -699,7 +699,9 @@ def test_satellite_spinning_at_1e3_rad_s(sat):
     body = AxisymmetricFreeBody.from_inertia(mat(res, "J_c")[0], np.eye(3), w0)
     R = mat(res, "R")
     assert max(rotation_angle(Ri.T @ body.R(t)) for t, Ri in zip(np.arange(11.0), R)) <= 1e-9
-    assert rel_drift(res["T_rot"]) <= 1e-13 and rel_drift(col(res, "L_spin")) <= 1e-13
+    # R and omega share the body angle of the flow: R J omega stays at rounding after 2.3e3 rad
+    # of body precession (4.5e-13 while R's angle came from a rounded vector's norm)
+    assert rel_drift(res["T_rot"]) <= 1e-13 and rel_drift(col(res, "L_spin")) <= 1e-14
     # the RK at 1e3 rad/s: 0.01 s (10 rad) per call keeps within the step budget
     status, rk, log = run(sat, {**start, "integrator": 1}, 0.05, 0.01)
     assert status == 0, text(log)

@@ -76,11 +76,9 @@ class TorqueFreeAxisymmetric:
         self._L = self.R0 @ (J @ self.omega0)
         self._L_over_I1 = self._L / self.I1
         self._Lb_over_I1 = self.R0.T @ self._L_over_I1
-        self._lam_e = self._lam * self.e
         # the same on plain floats for attitude(t), evaluated every communication step
         self._q0 = tuple(rot9_to_quat(self.R0.ravel().tolist()))
         self._wL = tuple(self._L_over_I1.tolist())
-        self._we = tuple(self._lam_e.tolist())
         e, b = self.e.tolist(), self._Lb_over_I1.tolist()
         self._e, self._b = tuple(e), tuple(b)
         self._exb = (e[1] * b[2] - e[2] * b[1], e[2] * b[0] - e[0] * b[2], e[0] * b[1] - e[1] * b[0])
@@ -103,16 +101,22 @@ class TorqueFreeAxisymmetric:
     def attitude(self, t: float):
         """(q(t), omega(t)) on plain floats: q = exp(t L_i / (2 I1)) q0 exp(t lam e / 2) as
         quaternions (the rotations of R(t) above), w >= 0; omega = R0^T L_i / I1 turned by -lam t
-        about e (Rodrigues), plus lam e."""
-        wL, we = self._wL, self._we
+        about e (Rodrigues), plus lam e.
+
+        Both use the one body angle phi = lam t: q's body factor is (cos(phi/2), sin(phi/2) e),
+        not exp of the rounded vector t lam e, whose norm rounds to ~2e-16 of phi. At 1e3 rad/s
+        that put R and omega ~5e-13 rad apart after 10 s, and R J omega (the inertial spin
+        angular momentum, constant) drifted by as much; now it stays at rounding."""
+        wL = self._wL
+        phi = self._lam * t
+        c2, s2 = math.cos(0.5 * phi), math.sin(0.5 * phi)
+        (e0, e1, e2), (b0, b1, b2), (x0, x1, x2) = self._e, self._b, self._exb
         q = quat_mul4(quat_mul4(quat_exp4(t * wL[0], t * wL[1], t * wL[2]), self._q0),
-                      quat_exp4(t * we[0], t * we[1], t * we[2]))
+                      (c2, s2 * e0, s2 * e1, s2 * e2))
         n = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if q[0] < 0.0:
             n = -n
-        th = -self._lam * t
-        c, s = math.cos(th), math.sin(th)
-        (e0, e1, e2), (b0, b1, b2), (x0, x1, x2) = self._e, self._b, self._exb
+        c, s = math.cos(phi), -math.sin(phi)            # omega turns by -phi about e
         k = self._edb * (1.0 - c) + self._lam
         return ((q[0] * n, q[1] * n, q[2] * n, q[3] * n),
                 (b0 * c + x0 * s + e0 * k, b1 * c + x1 * s + e1 * k, b2 * c + x2 * s + e2 * k))
