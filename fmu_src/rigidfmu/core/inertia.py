@@ -61,7 +61,8 @@ def composite(parts) -> MassProperties:
     m_total = sum(m for m, _, _ in parts)
     if not m_total > 0.0:
         raise InertiaError(f"total mass must be > 0, got {m_total}")
-    com = sum(m * p for m, p, _ in parts) / m_total
+    # sum() of arrays is typed Any | float: the array MassProperties holds
+    com = np.asarray(sum(m * p for m, p, _ in parts) / m_total, dtype=float)
     J = sum(parallel_axis(Jp, m, p - com) for m, p, Jp in parts)
     return MassProperties(m_total, com, np.asarray(J))
 
