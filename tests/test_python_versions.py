@@ -3,7 +3,7 @@
 The native layer links no libpython and uses only CPython's stable ABI, looked up at run time
 (fmu_src/native/pyembed_api.h), so the same binary must run in fmpy under each of those Pythons
 and in the project's C host with each one's libpython -- giving the outputs of the 3.11 run bit
-for bit where numpy is the same version, and to 1e-14 of each output's scale where it is not
+for bit where numpy is the same version, and to 1e-14 of each output's scale (+ 1e-15) where it is not
 (3.10 has no numpy 2.4) -- and it must refuse Python 3.9 with a message instead of failing to
 load or crashing. tests/pythons.py finds the interpreters and builds their venvs (numpy, fmpy;
 cached in ~/.cache/rigidfmu/venvs). Every host runs in a subprocess.
@@ -221,10 +221,19 @@ def _host_rows(stdout: str, name: str) -> list[list[str]]:
             for p in (line.split() for line in stdout.splitlines()) if p[:2] == ["out", name]]
 
 
-def _assert_same(rows, ref_rows, same_numpy: bool, what: str) -> float:
-    """Bit for bit with the same numpy; else each value within 1e-14 of its output's scale
-    (the largest magnitude that output takes over the reference run). Returns the largest
-    such relative difference."""
+# Another numpy may round differently (its own kernels, chosen by the CPU): each value within
+# REL of its output's scale over the whole comparison run plus ABS, a few ulps of the unit-scale
+# quantities the outputs come from. ABS is what R_orth_err (rounding-level itself, ~1e-15) has
+# for a scale, and the scale of the whole run is what an output with a small value at one time
+# has (an R entry of 0.004 after the 3 steps of a load/unload cycle, where it was the scale).
+REL, ABS = 1e-14, 1e-15
+
+
+def _assert_same(rows, ref_rows, same_numpy: bool, what: str, scale_rows=None) -> float:
+    """Bit for bit with the same numpy; else each value within REL of its output's scale (its
+    largest magnitude over ``scale_rows``, by default ``ref_rows``: pass the comparison run
+    when ``ref_rows`` is a single row) plus ABS. Returns the largest difference as a fraction
+    of that bound."""
     assert len(rows) == len(ref_rows), what
     a = [[float.fromhex(x) for x in r] for r in rows]
     b = [[float.fromhex(x) for x in r] for r in ref_rows]
@@ -233,16 +242,18 @@ def _assert_same(rows, ref_rows, same_numpy: bool, what: str) -> float:
                 if x != y]
         assert not diff, f"{what}: {len(diff)} values differ from the 3.11 run, first {diff[:3]}"
         return 0.0
-    scale = [max(abs(r[j]) for r in b) or 1.0 for j in range(len(b[0]))]
-    worst = max(abs(x - y) / scale[j] for ra, rb in zip(a, b) for j, (x, y) in enumerate(zip(ra, rb)))
-    assert worst <= 1e-14, f"{what}: relative difference {worst:.2e} from the 3.11 run"
+    full = b if scale_rows is None else [[float.fromhex(x) for x in r] for r in scale_rows]
+    bound = [REL * max(abs(r[j]) for r in full) + ABS for j in range(len(b[0]))]
+    worst, j = max((abs(x - y) / bound[j], j) for ra, rb in zip(a, b) for j, (x, y) in enumerate(zip(ra, rb)))
+    assert worst <= 1.0, (f"{what}: output column {j} differs from the 3.11 run by {worst:.2g} x "
+                          f"({REL:g} of its scale + {ABS:g})")
     return worst
 
 
 def _agreement(same_numpy: bool, worst: float) -> str:
     if worst == 0.0:
-        return "bit for bit equal" + ("" if same_numpy else " (another numpy; 1e-14 allowed)")
-    return f"within {worst:.1e} of each output's scale (another numpy) equal"
+        return "bit for bit equal" + ("" if same_numpy else f" (another numpy; {REL:g} allowed)")
+    return f"equal within {worst:.2f} of the bound ({REL:g} of each output's scale + {ABS:g}; another numpy)"
 
 
 # --------------------------------------------------------------------------- the stable ABI
@@ -327,7 +338,7 @@ def test_fmpy_on_each_python_gives_the_311_outputs(minor, venvs, fmus, reference
         assert cyc["n"] == CYCLES and len(cyc["distinct"]) == 1, f"{name}: the cycles differ"
         assert not cyc["still_mapped"], f"{name}: the library stayed loaded after freeInstance"
         _assert_same(cyc["distinct"], reference["cycles"][name]["distinct"], same,
-                     f"{name} cycles in fmpy on {minor}")
+                     f"{name} cycles in fmpy on {minor}", reference["runs"][name])
     with capsys.disabled():
         print(f"\nfmpy on Python {run['python']} (numpy {run['numpy']}): {len(CASES) + len(MORE)} "
               f"runs {_agreement(same, worst)} to 3.11, {CYCLES} load/unload cycles, FMU state, "
@@ -364,7 +375,7 @@ def test_c_host_with_each_libpython_gives_the_311_outputs(minor, venvs, c_host, 
         rows = _host_rows(loops.stdout, name)
         assert len(rows) == CYCLES and len({tuple(r) for r in rows}) == 1
         _assert_same(rows[:1], reference["cycles"][name]["distinct"], same,
-                     f"{name} cycles in the C host on {minor}")
+                     f"{name} cycles in the C host on {minor}", reference["runs"][name])
     with capsys.disabled():
         print(f"\nC host on libpython {facts['version']} (numpy {numpy_version}): "
               f"{_agreement(same, worst)} to 3.11, loaded by the FMU and "
@@ -491,7 +502,7 @@ def test_fmi3_fmpy_on_each_python_gives_the_311_outputs(minor, venvs, fmi3_host,
         assert r_state["replay"] == r_state["other"] == r_state["rows"][6:]
         assert len(r_cycles["distinct"]) == 1 and not r_cycles["still_mapped"]
         _assert_same(r_cycles["distinct"], f_cycles["distinct"], same,
-                     f"FMI 3.0 {name} cycles in fmpy on {minor}")
+                     f"FMI 3.0 {name} cycles in fmpy on {minor}", f_run["rows"])
     with capsys.disabled():
         print(f"\nFMI 3.0 in fmpy on Python {run['python']} (numpy {run['numpy']}): run and "
               f"simulate_fmu {_agreement(same, worst)} to 3.11, FMU state, {CYCLES} load/unload "
@@ -528,7 +539,7 @@ def test_fmi3_c_host_with_each_libpython_gives_the_311_outputs(minor, venvs, fmi
         rows = host_rows(loops.stdout, name)
         assert len(rows) == CYCLES and len({tuple(r) for r in rows}) == 1
         _assert_same(rows[:1], reference3["results"][4 * i + 3]["distinct"], same,
-                     f"FMI 3.0 {name} cycles in the C host on {minor}")
+                     f"FMI 3.0 {name} cycles in the C host on {minor}", reference3["results"][4 * i]["rows"])
     with capsys.disabled():
         print(f"\nFMI 3.0 C host on libpython {facts['version']} (numpy {numpy_version}): "
               f"{_agreement(same, worst)} to 3.11, loaded by the FMU and by the host; {CYCLES} x "
