@@ -214,7 +214,7 @@ def test_a_runner_killed_under_its_run_gives_an_error_row_and_the_next_run_a_new
     one = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], spinner_sweep.spec)
     sweep.run_sweep(one, serial=True, progress=False)      # this process's runner is up
     (pid,) = sweep.worker_stats()["runner_pids"]
-    # 600,000 steps (~20 s here): far longer than the 0.5 s to the kill on any machine (a 60 s
+    # 600,000 steps (tens of seconds): far longer than the 0.5 s to the kill on any machine (a 60 s
     # run, 6,000 steps, ended before it on a fast one)
     long = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1],
                        sweep._spec(6000.0, 0.01, ["final(theta)"]))
