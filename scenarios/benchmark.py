@@ -2,17 +2,17 @@
 
     python3 dev.py bench            (all targets; the peers' 5000 s satellite runs take long)
     python3 dev.py bench --quick    (smaller counts and horizons / 10, for a look)
-    python3 dev.py bench --only cosim peers     (issues 15 and 17 only)
+    python3 dev.py bench --only cosim peers     (the co-simulation and peer tables only)
 
 It builds what it needs (our FMUs and trivial pythonfmu FMUs with the same
 number of outputs), interleaves the things it compares, repeats each
 measurement, prints medians, ratios and a PASS/FAIL verdict per target, and
 writes everything to ``results/benchmark.json``. CI does not run it; no test
 times anything. Reference integrations use scipy's solve_ivp(DOP853). The
-co-simulation costs (issue 15: inputs set every step, against a trivial FMU
-with as many outputs and input sets) and the peers (issue 17: Basilisk and
-MuJoCo, the optional ``peers`` extra that ``dev.py bench`` installs; a peer
-that is not installed is skipped with a note) come from scenarios/peer_table.py.
+co-simulation costs (inputs set every step, against a trivial FMU with as
+many outputs and input sets) and the peers (Basilisk and MuJoCo, the optional
+``peers`` extra that ``dev.py bench`` installs; a peer that is not installed
+is skipped with a note) come from scenarios/peer_table.py.
 """
 from __future__ import annotations
 
@@ -370,17 +370,17 @@ def main(argv=None) -> int:
                 from scenarios import sweep
                 print("6. sweep speed-up ...", flush=True)
                 r = results["sweep"] = sweep.measure_speedup(fmus["Spinner"], n_runs=8 if q else 32)
-                r.update(target=1.7, passed=r["speedup"] >= 1.7)    # issue 8: 2 workers vs 1
+                r.update(target=1.7, passed=r["speedup"] >= 1.7)    # 2 workers vs 1: near-linear on 2 cores
             except (ImportError, AttributeError) as exc:
                 results["sweep"] = dict(skipped=str(exc))
         from scenarios import peer_table, peers
         if "cosim" in wanted:
-            print("7. co-simulation: inputs set every step (issue 15) ...", flush=True)
+            print("7. co-simulation: inputs set every step ...", flush=True)
             rows = peer_table.table_cosim(fmus, 1 if q else 3, q)
             results["cosim"] = dict(rows=rows, passed=all(r["passed"] for r in rows if "passed" in r))
         if "peers" in wanted:
             have = peers.available()
-            print(f"8. the peers (issue 17), installed: {have} ...", flush=True)
+            print(f"8. the peers, installed: {have} ...", flush=True)
             rows = peer_table.table_peers(fmus, 1 if q else 3, q, args.satellite_horizon)
             results["peers"] = dict(rows=rows, available=have,
                                     passed=all(r["passed"] for r in rows if "passed" in r))

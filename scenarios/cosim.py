@@ -364,7 +364,7 @@ def main(argv=None) -> int:
           f"{res['T_rot'][-1]:.3g} J (max step increase {max(dT.max(), 0.0):.1e} J), "
           f"{len(res) - 1} steps in {wall:.1f} s -> {csv}, {png}")
     for h in args.wall_steps:
-        # the same loop at a controller's rate: what a detumbling study costs (issue 15)
+        # the same loop at a controller's rate: what a detumbling study costs
         wall = _time.perf_counter()
         fine = run_cosim(fmus / "Satellite.fmu", fmus / "Detumbler.fmu", step=h,
                          stop_time=round(args.stop / h) * h, ordering=args.ordering)

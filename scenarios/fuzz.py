@@ -1,4 +1,4 @@
-"""A resource-bounded campaign over random valid inputs of the built FMUs (issue 12).
+"""A resource-bounded campaign over random valid inputs of the built FMUs.
 
     python3 dev.py fuzz [--runs 2000] [--seed 12] [--fmus Satellite Spinner Detumbler]
                         [--jobs 2] [--time-limit 120] [--memory-limit-mib 4096] [--fmu-dir DIR]

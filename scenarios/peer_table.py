@@ -5,19 +5,19 @@
 (``python3 dev.py bench`` runs both tables too, next to the other targets.) Two tables, measured
 side by side in one run (the machine is shared: ratios, not single figures):
 
-1. Issue 17: every case of ``peers.SATELLITE_CASES`` / ``peers.SPINNER_CASES`` run as a user
+1. The peers: every case of ``peers.SATELLITE_CASES`` / ``peers.SPINNER_CASES`` run as a user
    runs it (``fmpy.simulate_fmu`` through scenarios/harness.py, outputs every case.out_dt, wall
    time median of 3) and in the peer (Basilisk or MuJoCo) at a ladder of fixed steps, from
    coarse to fine, until the peer is as accurate as the FMU; errors in the same measures against
    the same reference (peers.satellite_errors / spinner_errors). The ratio is the peer's wall
    time at its cheapest step that reaches the FMU's accuracy over the FMU's, or at its most
    accurate step when none does (said so in the row).
-2. Issue 15: doStep + getReal of all outputs at 1 ms (and 10 ms, 0.1 s) through fmpy's
+2. Co-simulation: doStep + getReal of all outputs at 1 ms (and 10 ms, 0.1 s) through fmpy's
    FMU2Slave, with the inputs set every step as a controller does, against a trivial pythonfmu
    FMU with as many Real outputs and as many inputs set every step the same way.
 
-Targets (PASS/FAIL in each row): issue 17 item 2 (``target``: the peer's wall time at equal
-accuracy over the FMU's) and issue 15 items 1-2 (``COSIM_TARGETS``: at most 3x the trivial FMU
+Targets (PASS/FAIL in each row): the peers' (``target``: the peer's wall time at equal
+accuracy over the FMU's) and the co-simulation's (``COSIM_TARGETS``: at most 3x the trivial FMU
 where an input is set every step or the gravity gradient is on, 1.2x torque-free at 1 ms).
 A peer that is not installed is skipped with a note (pip install -e .[peers]).
 """
@@ -146,7 +146,7 @@ def table_peers(fmus: dict, repeats: int, quick: bool, satellite_horizon: float 
     return out
 
 
-# --- issue 15: the per-step cost with inputs set every step ------------------------------------
+# --- co-simulation: the per-step cost with inputs set every step -----------------------------
 
 TRIVIAL = '''
 from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
@@ -241,7 +241,7 @@ COSIM_CASES = (
 )
 
 
-# issue 15's targets: the ratio to the trivial FMU, by case and step (None: reported only)
+# the co-simulation targets: the ratio to the trivial FMU, by case and step (None: reported only)
 INTEGRATING = 3.0
 
 
@@ -376,10 +376,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="peers_") as tmp:
         fmus = build_fmus(Path(tmp)) if args.fmu_dir is None else prebuilt_fmus(args.fmu_dir, Path(tmp))
         if "peers" in args.only:
-            print("issue 17: the FMUs next to the peers", flush=True)
+            print("the FMUs next to the peers", flush=True)
             results["peers"] = table_peers(fmus, repeats, args.quick, args.satellite_horizon)
         if "cosim" in args.only:
-            print("issue 15: per-step cost with inputs set every step", flush=True)
+            print("per-step cost with inputs set every step", flush=True)
             results["cosim"] = table_cosim(fmus, repeats, args.quick)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1, default=float))

@@ -2,7 +2,7 @@
 
     .venv/bin/python -m scenarios.peer_table      (the table: FMUs through fmpy next to the peers)
 
-Issue 17: a user who does not take Satellite.fmu takes Basilisk (``bsk`` on PyPI: a spacecraft
+A user who does not take Satellite.fmu takes Basilisk (``bsk`` on PyPI: a spacecraft
 hub with the satellite's mass and J_c about its center of mass, a point-mass Earth, optionally
 Basilisk's GravityGradientEffector and an ExtForceTorque body torque); a user who does not take
 Spinner.fmu takes MuJoCo (``mujoco``: a ball joint at the pivot, the disk's inertial at L on the
@@ -69,7 +69,7 @@ class SatelliteCase:
     gravity_gradient: bool = False
     tau_ext: tuple = (0.0, 0.0, 0.0)       # N.m, body frame, constant
     J_body: tuple | None = None            # (J11, J22, J33, J12, J13, J23); None: the cube's
-    target: float | None = 1.0             # issue 17: the peer's wall time over the FMU's, at least
+    target: float | None = 1.0             # the peer's wall time over the FMU's, at least
 
     def params(self) -> SatelliteParams:
         J = None if self.J_body is None else sym3(self.J_body)
@@ -106,7 +106,7 @@ class SpinnerCase:
     tau3: float = 0.0                       # N.m, the spin motor: body axis 3, constant
     J_body: tuple | None = None             # disk's inertia about its center; None: thin disk
     integrator: int = 0
-    target: float | None = 1.0              # issue 17: the peer's wall time over the FMU's, at least
+    target: float | None = 1.0              # the peer's wall time over the FMU's, at least
 
     def params(self) -> SpinnerParams:
         return SpinnerParams(J_body=None if self.J_body is None else sym3(self.J_body))
@@ -143,9 +143,9 @@ def sym3(j) -> np.ndarray:
 ASYMMETRIC_CUBE = (0.0060, 0.0050, 0.0045, 0.0003, -0.0002, 0.0001)
 ASYMMETRIC_DISK = (0.30, 0.25, 0.50, 0.02, 0.01, -0.015)
 
-# issue 17 item 2: every case at the outputs users take (satellite 1 s over 5000 s, spinner 0.01 s
+# every case at the outputs users take (satellite 1 s over 5000 s, spinner 0.01 s
 # over 60 s)
-# issue 17 item 2: >= 100x Basilisk where the exact flows apply, >= 2x MuJoCo for the torque-free
+# targets: >= 100x Basilisk where the exact flows apply, >= 2x MuJoCo for the torque-free
 # top, >= 1x (aim 2x) the peers' RK4 where the FMU integrates; integrator = 1 is reported only
 SATELLITE_CASES = (
     SatelliteCase("satellite m0 = 0.1, torque-free", target=100.0),

@@ -6,11 +6,11 @@ For each case and communication step dt (1 ms, 10 ms, 0.1 s): the core object is
 step by step as an FMU's doStep would, with the input changed at every step where the case
 has one (a rate-damping torque -K omega, a spin motor, a drag-like force), and the wall time
 per step is the median over repeats. Side by side in the same run: the FMUs' core
-(SatelliteDynamics / SpinnerDynamics: the hot path the FMUs run, on the Taylor propagators since
-phase 2), the bare Taylor propagators (core.taylor_attitude, core.orbit_step), and the pieces the FMU's
+(SatelliteDynamics / SpinnerDynamics: the hot path the FMUs run, on the Taylor propagators),
+the bare Taylor propagators (core.taylor_attitude, core.orbit_step), and the pieces the FMU's
 hot path would add (one Kepler dense-output lookup; one Lagrange-top flow evaluation, which
 sets the cost of the torque-free top at 0.01 s outputs). Also the cost per simulated second
-at the outputs of issue 17 (satellite every 1 s, spinner every 0.01 s).
+at the outputs the peer comparison uses (satellite every 1 s, spinner every 0.01 s).
 """
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def taylor_satellite(J, gg, feedback, asym=False):
 
 def taylor_free(make_prop):
     """Free-running steps with the outputs at the communication points from the step's series:
-    what the FMU can do while the inputs stay unchanged (issue 17's constant torques)."""
+    what the FMU can do while the inputs stay unchanged (the peer cases' constant torques)."""
     prop = make_prop()
 
     def step(t_end):
@@ -188,7 +188,7 @@ def per_step(make, dt, n, repeats):
     if hasattr(obj, "orders") and getattr(obj, "n_steps", 0):
         info.update(mean_order=obj.orders / obj.n_steps,
                     internal_steps_per_comm_step=obj.n_steps / (t / dt))
-    # the per-simulated-second cost for issue 17's outputs is the per-step cost at that dt / dt
+    # the per-simulated-second cost at the peer cases' outputs is the per-step cost at that dt / dt
     return statistics.median(samples), samples, info
 
 

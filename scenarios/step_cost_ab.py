@@ -7,7 +7,7 @@ in one run compare.
 
 Each case is doStep + getReal of every output through fmpy (``benchmark.step_cost``), the two
 builds alternating ``--repeats`` times; it prints the medians and their ratio after/before.
-With ``--cosim``: issue 15's cases (``peer_table.COSIM_CASES``, inputs set every step) on both
+With ``--cosim``: the co-simulation cases (``peer_table.COSIM_CASES``, inputs set every step) on both
 builds, each against a trivial FMU with as many outputs and three inputs set every step, the
 three alternating; it prints the least of each one's repeats (the least disturbed on a shared
 machine) and the ratios to the trivial FMU.
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     parser.add_argument("after", type=Path)
     parser.add_argument("--steps", type=int, default=8000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--cosim", action="store_true", help="issue 15's cases against a trivial FMU")
+    parser.add_argument("--cosim", action="store_true", help="the co-simulation cases (inputs set every step) against a trivial FMU")
     parser.add_argument("--dt", type=float, default=1e-3, help="communication step of --cosim")
     args = parser.parse_args(argv)
     if args.cosim:
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
 
 
 def cosim(before: Path, after: Path, dt: float, steps: int, repeats: int) -> int:
-    """Issue 15's cases on two builds side by side, each against a trivial FMU (see above)."""
+    """The co-simulation cases on two builds side by side, each against a trivial FMU (see above)."""
     with tempfile.TemporaryDirectory() as tmp:
         fmus = peer_table.prebuilt_fmus(after, Path(tmp))    # after's FMUs and trivial ones
         for label, name, start, feedback in peer_table.COSIM_CASES:

@@ -1,4 +1,4 @@
-"""Our FMUs in a plain C host (issue 5, section 2: non-Python hosts; issue 13: no set-up).
+"""Our FMUs in a plain C host (a host without Python, started with no set-up).
 
 tests/c_host/fmu_run.c is an FMI 2.0 co-simulation master that knows nothing
 about Python: it dlopen()s binaries/linux64/<id>.so of an extracted FMU and

@@ -1,4 +1,4 @@
-"""Detumbler.fmu and its co-simulation with Satellite.fmu (issue 5, section 5).
+"""Detumbler.fmu and its co-simulation with Satellite.fmu.
 
 The controller alone: its interface, its law against the core functions, direct
 feedthrough, refusals. Coupled through the fmpy master of scenarios/cosim.py:

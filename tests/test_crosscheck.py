@@ -1,4 +1,4 @@
-"""The FMI Cross-Check tree (issue 16): its layout, its closed-form references, importers'
+"""The FMI Cross-Check tree: its layout, its closed-form references, importers'
 results (fmpy, the project's C host) and the validator on right and wrong results.
 
 One tree (FMI 2.0 and 3.0, every case) is written per module by ``rigidfmu-crosscheck

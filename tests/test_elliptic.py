@@ -7,7 +7,7 @@ Accuracy: against mpmath at 40 digits (scenarios/elliptic_accuracy.py, which pri
 table; its samplers and oracles are used here with a fixed seed), and against scipy.special
 where scipy is accurate (dense vectorised samples). Errors are relative, in ulps (2^-52), at
 the very doubles the function received. The bounds are a few times what each function
-achieves (the table in the README), far below what a real regression gives: the cancelling
+achieves (the table in docs/reliability.md), far below what a real regression gives: the cancelling
 forms these functions had (1 - k^2 s^2, F + (n/3) s^3 R_J for n < 0, Pi at the double
 nearest pi/2) erred 50 to 1e4 ulps at the cases named below.
 """

@@ -1,4 +1,4 @@
-"""Our FMI 3.0 native layer (fmu_src/native/rigidfmu_fmi3.c) in fmpy and in a plain C host (issue 13).
+"""Our FMI 3.0 native layer (fmu_src/native/rigidfmu_fmi3.c) in fmpy and in a plain C host, with no set-up.
 
 The FMI 3.0 FMUs (build/fmi3/) must have every guarantee of the FMI 2.0 ones, each shown
 through two hosts: fmpy's FMI 3.0 API (tests/fmi3_run.py, in a subprocess) and

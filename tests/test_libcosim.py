@@ -1,4 +1,4 @@
-"""libcosim, a second master written independently of fmpy (issue 13, item 4).
+"""libcosim, a second master written independently of fmpy.
 
 The Open Simulation Platform's libcosim (C++, FMI Library; through libcosimpy)
 runs each FMU and gives fmpy's outputs to round-off; with libcosim's own step

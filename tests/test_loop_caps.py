@@ -1,6 +1,6 @@
 """Every loop of the FMUs' code ends, whatever rounding does, and a cap raises a named error.
 
-The audit (issue 12): Carlson R_F/R_J/R_C and the AGM (core/elliptic.py, tests/test_elliptic.py),
+The audit of every loop: Carlson R_F/R_J/R_C and the AGM (core/elliptic.py, tests/test_elliptic.py),
 the third-kind series' sample sizes, the Kepler solver, the Lie-group RK step loop and its event
 search, the impact search, the dense output's cell halving, the Lagrange-top Newton loop are
 capped with named errors or a fixed count. This file covers the loops that had no cap or a

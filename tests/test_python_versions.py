@@ -1,4 +1,4 @@
-"""One FMU build (on the project's Python, 3.11) in hosts on CPython 3.10, 3.12 and 3.13 (issue 13).
+"""One FMU build (on the project's Python, 3.11) in hosts on CPython 3.10, 3.12 and 3.13: one binary for all.
 
 The native layer links no libpython and uses only CPython's stable ABI, looked up at run time
 (fmu_src/native/pyembed_api.h), so the same binary must run in fmpy under each of those Pythons

@@ -1,11 +1,11 @@
-"""Robustness of the built FMUs (issue 7): hostile values, calls out of order, extreme physics,
+"""Robustness of the built FMUs: hostile values, calls out of order, extreme physics,
 many instances, determinism, archive hygiene and a missing runtime dependency.
 
 Everything runs the built FMUs through fmpy. Runs that could take the process down (double
 frees, state-machine abuse, the memory measurement, a Python without numpy) or hang (huge
 communication steps) run in a subprocess with a timeout, so a crash or a hang fails one test.
 
-Documented behaviour (see also the README):
+Documented behaviour (see also docs/fmi.md):
 - Refused values and out-of-order calls return fmi2Error (3) with a message naming the variable
   or the call; an argument the wrapper rejects (a step size <= 0 or non-finite) leaves the
   instance usable, a value the model refuses puts it in the error state (only reset, free,

@@ -1,4 +1,4 @@
-"""build/Detumble.ssp: the Satellite + Detumbler loop as an SSP 1.0 package (issue 13, item 4).
+"""build/Detumble.ssp: the Satellite + Detumbler loop as an SSP 1.0 package.
 
 The build writes it; it is valid SSP 1.0 (packaging, the standard's XML schemas
 and the rules they cannot express, checked by scenarios/ssp.py's check_ssp,

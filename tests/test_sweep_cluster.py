@@ -1,4 +1,4 @@
-"""Sweeps lose nothing on the clusters a user runs them on (issue 12 item 4), driven as a user
+"""Sweeps lose nothing on the clusters a user runs them on, driven as a user
 drives them: ``dask scheduler`` and ``dask worker ADDR --nworkers 2 --nthreads 1`` started from
 the command line on 127.0.0.1, the sweep's command line pointed at them with ``--scheduler``, and
 the LocalCluster the command line starts by default. Worker processes are SIGKILLed mid-sweep;

@@ -1,4 +1,4 @@
-"""Python failures a model did not foresee reach the user by name (issue 12 item 3, native part).
+"""Python failures a model did not foresee reach the user by name (the native layer's part).
 
 A bug (KeyError), endless recursion (RecursionError) and exhausted memory (MemoryError under an
 address-space limit) inside fmi2DoStep must come out as fmi2Fatal with a message that names the
