@@ -290,7 +290,8 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Prese
     return fmu
 
 
-README = HERE.parent / "README.md"
+# the manual page whose variable tables are generated from the models' tables
+MODELS_DOC = HERE.parent / "docs" / "models.md"
 
 
 def model_class(name: str):
@@ -298,8 +299,8 @@ def model_class(name: str):
     return getattr(importlib.import_module(f"rigidfmu.{MODELS[name]}"), name)
 
 
-def readme_with_tables(text: str) -> str:
-    """README text with every ``<!-- variables:NAME -->`` block regenerated from the model's table."""
+def doc_with_tables(text: str) -> str:
+    """The page's text with every ``<!-- variables:NAME -->`` block regenerated from the model's table."""
     from rigidfmu.fmi.table import markdown_table
 
     for name in MODELS:
@@ -331,8 +332,8 @@ def main(argv=None) -> int:
     parser.add_argument("models", nargs="*", choices=[[], *MODELS], default=[],
                         help="models to build (default: all)")
     parser.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="output folder")
-    parser.add_argument("--readme", action="store_true",
-                        help="regenerate the variable tables in README.md instead of building")
+    parser.add_argument("--docs", action="store_true",
+                        help="regenerate the variable tables in docs/models.md instead of building")
     parser.add_argument("--no-python-record", action="store_true",
                         help="do not store this interpreter in the FMUs (resources/" + RECORD_NAME
                              + "): for FMUs handed to other machines without this machine's "
@@ -352,9 +353,9 @@ def main(argv=None) -> int:
         for fmu in build_all(args.dest, args.models or None, not args.no_python_record, fmi3=True):
             print(f"built {fmu}")
         return 0
-    if args.readme:
-        README.write_text(readme_with_tables(README.read_text()))
-        print(f"updated the variable tables in {README}")
+    if args.docs:
+        MODELS_DOC.write_text(doc_with_tables(MODELS_DOC.read_text()))
+        print(f"updated the variable tables in {MODELS_DOC}")
         return 0
     built = build_all(args.dest, args.models or None, record_python=not args.no_python_record)
     for fmu in built:

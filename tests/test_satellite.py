@@ -267,7 +267,7 @@ def test_negative_or_zero_communication_step_is_an_error(satellite_fmu):
     fmu.freeInstance()
 
 
-def test_readme_variable_tables_are_current():
+def test_docs_variable_tables_are_current():
     import fmu_build
-    text = fmu_build.README.read_text()
-    assert fmu_build.readme_with_tables(text) == text, "run: python fmu_src/fmu_build.py --readme"
+    text = fmu_build.MODELS_DOC.read_text()
+    assert fmu_build.doc_with_tables(text) == text, "run: .venv/bin/rigidfmu-build --docs"

@@ -3,7 +3,7 @@
 A row names a quantity once (``R``, ``omega0``, ``J_body`` ...) with its unit,
 causality, start value and valid range; :func:`expand` turns it into the
 structured FMI scalar names (``R[2,3]``, ``omega0[1]``) and the adapter, the
-model description and the README tables are all generated from the same rows.
+model description and the docs' variable tables are all generated from the same rows.
 """
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ class Var:
         return np.array(self.start, dtype=dtype).reshape(dims)
 
     def range_text(self) -> str:
-        """Human-readable valid range, used in error messages and the README."""
+        """Human-readable valid range, used in error messages and the docs."""
         if self.allowed is not None:
             return " or ".join(str(a) for a in self.allowed)
         unit = "" if self.unit in (None, "1") else f" {self.unit}"
@@ -171,7 +171,7 @@ def expand(var: Var):
 
 
 def markdown_table(variables) -> str:
-    """The README table of an FMU's interface, generated from its rows."""
+    """The docs' table of an FMU's interface, generated from its rows."""
     lines = ["| name | causality | unit | start | valid range | description |",
              "|---|---|---|---|---|---|"]
     for v in variables:
