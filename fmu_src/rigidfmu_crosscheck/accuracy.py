@@ -4,7 +4,7 @@
    formulas evaluated in mpmath at 40 digits (constants are 40-digit already): the
    rounding error of the numbers written to ``<Case>_ref.csv``.
 2. ``ode_error``: the closed form against scipy's DOP853 (rtol 1e-13) integrating the
-   models' equations of motion as the README states them (Newton's gravity, Euler's
+   models' equations of motion as docs/models.md states them (Newton's gravity, Euler's
    equations, R' = R hat(omega); for the top the gravity torque about the pivot). This
    checks the formulas themselves: a wrong sign or term in a closed form shows here,
    not in (1). The attitude is integrated over the first ``ATTITUDE_HORIZON`` seconds

@@ -7,8 +7,8 @@ lists *every* parameter its closed form depends on, so the reference and the
 FMU start from the same doubles even if a model's defaults change.
 
 Tolerances are absolute, in the variable's unit. They are set far above what
-the FMUs achieve (their largest errors are 1e-5 to 4e-2 of them: the README's
-table and each FMPy result's ReadMe.md) and far below what a wrong sign, a wrong
+the FMUs achieve (their largest errors are 1e-5 to 4e-2 of them: what
+rigidfmu-validate prints for each FMPy result) and far below what a wrong sign, a wrong
 frame, a time shift of one step or a drifting rotation would give.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from . import references as ref
 from .backends import mp_constants
 
-# --- the models' parameters as the assignment sets them (README, "The models") --------------
+# --- the models' parameters as the assignment sets them (docs/models.md) --------------
 G, M_EARTH, R_EARTH = 6.674e-11, 5.972e24, 6.356e6
 MU = G * M_EARTH
 _GEO = R_EARTH + 36000e3

@@ -7,7 +7,7 @@ part with a backend (``backends.F64`` over arrays of times, or mpmath to measure
 that evaluation's own error). ``evaluate(t)`` returns the FMU's output names
 (FMI 2.0 scalar names: ``r[1]``, ``R[2,3]``, ``theta`` ...) mapped to values.
 
-Conventions of the models (README): ``R = R_ib`` maps body to inertial
+Conventions of the models (docs/models.md): ``R = R_ib`` maps body to inertial
 coordinates, ``R' = R hat(omega)`` with omega in the body frame; quaternions
 are scalar first with w >= 0.
 """

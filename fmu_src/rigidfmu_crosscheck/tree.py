@@ -91,8 +91,8 @@ def readme(case: Case, fmi: str, measured: tuple | None) -> str:
         f"step {case.step:g} s, tolerance {case.tolerance:g} (for fmi2SetupExperiment / "
         f"fmi3EnterInitializationMode).", "",
         "The FMU runs its model in Python inside the importing process: it needs a shared "
-        "libpython 3.11 or later and numpy (the project README, \"Using the FMUs from C hosts\", "
-        "says how a C host provides them).", "",
+        "libpython 3.10 to 3.13 and numpy (the project's docs/other-tools.md says how a C host "
+        "provides them).", "",
         "## The reference", "",
         f"`{case.name}_ref.csv` is not the output of a simulation: it is the closed form below, "
         f"evaluated at every communication point in double precision ({arrays}).", "",
