@@ -346,7 +346,9 @@ def main(argv=None) -> int:
     wanted = set(args.only or ["coupling", "long_horizon", "spinner", "memory", "growth", "sweep",
                                "cosim", "peers"])
     results = dict(machine=dict(platform=platform.platform(), python=sys.version.split()[0],
-                                cpus=os.cpu_count(), date=time.strftime("%Y-%m-%d %H:%M")))
+                                cpus=os.cpu_count(), date=time.strftime("%Y-%m-%d %H:%M"),
+                                load_average=os.getloadavg()),
+                   run=dict(quick=q, argv=list(sys.argv[1:] if argv is None else argv)))
     with tempfile.TemporaryDirectory(prefix="bench_") as tmp:
         fmus = build(Path(tmp))
         steps = 2000 if q else 20000
@@ -384,6 +386,7 @@ def main(argv=None) -> int:
             rows = peer_table.table_peers(fmus, 1 if q else 3, q, args.satellite_horizon)
             results["peers"] = dict(rows=rows, available=have,
                                     passed=all(r["passed"] for r in rows if "passed" in r))
+    results["machine"]["load_average_end"] = os.getloadavg()    # a shared machine's figures move with it
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2, default=float))
     print()
