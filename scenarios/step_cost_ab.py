@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     parser.add_argument("after", type=Path)
     parser.add_argument("--steps", type=int, default=8000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--cosim", action="store_true", help="the co-simulation cases (inputs set every step) against a trivial FMU")
+    parser.add_argument("--cosim", action="store_true", help="the co-simulation cases against a trivial FMU")
     parser.add_argument("--dt", type=float, default=1e-3, help="communication step of --cosim")
     args = parser.parse_args(argv)
     if args.cosim:
