@@ -15,7 +15,8 @@ parse as shell (``bash -n``). Then, per simple command:
 - every file a command names exists, or is something the project's commands produce (an FMU or
   SSP package under build/, anything under results/), or is an output the command writes;
   placeholders (``path/to/…``, ``<…>``, ``~``, ``$VAR``, ``BEFORE_DIR``) are not files;
-- other programs (``export``, ``git``, ``fmusim`` …) are only parsed as shell.
+- other programs (``export``, ``git``, ``fmusim`` …), and programs whose command line is not
+  argparse's (they could not be stopped before the job), are only parsed as shell.
 
 ``fmpy info`` / ``fmpy validate`` of a built FMU really run. ``python`` blocks must compile and
 import only what is installed. A failure names file:line and the command.
@@ -227,6 +228,8 @@ def targets_of(words: list[str], scripts: dict[str, str], dev: dict[str, dict]) 
             rest = args[2:]
             if target["name"] == "pytest" or args[1] == "test":
                 return [], path_problems([a for a in rest if a != "--quick"], build_products())
+            if target["kind"] == "module" and not _uses_argparse(target["name"]):
+                return [], []
             return [dict(target, argv=rest)], []
         if args[:1] == ["-m"] and len(args) >= 2:
             module, rest = args[1], args[2:]
@@ -234,14 +237,15 @@ def targets_of(words: list[str], scripts: dict[str, str], dev: dict[str, dict]) 
                 return [], []                      # tools of their own, not the project's commands
             if importlib.util.find_spec(module.split(".")[0]) is None or not _module_exists(module):
                 return [], [f"no module {module}"]
-            return [dict(kind="module", name=module, argv=rest)], []
+            return ([dict(kind="module", name=module, argv=rest)] if _uses_argparse(module) else []), []
         if args[:1] == ["-c"] and len(args) >= 2:
             return [], _code_problems(args[1])
         if args and args[0].endswith(".py"):
             script = ROOT / args[0]
             if not script.is_file():
                 return [], [f"{args[0]}: no such script"]
-            return [dict(kind="script", name=str(script), argv=args[1:])], []
+            uses = "argparse" in script.read_text(errors="replace")
+            return ([dict(kind="script", name=str(script), argv=args[1:])] if uses else []), []
         return [], []
     if "/" in program and not program.startswith(".venv/") and name not in scripts:
         return [], []                              # another environment's program
@@ -251,8 +255,23 @@ def targets_of(words: list[str], scripts: dict[str, str], dev: dict[str, dict]) 
         entry = scripts.get(name) or entry_of_installed(name)
         if entry is None:
             return [], [f"{program}: not a console script of pyproject.toml nor installed in .venv"]
+        if not _uses_argparse(entry.partition(":")[0]):
+            return [], []
         return [dict(kind="entry", name=entry, prog=name, argv=args)], []
     return [], []                                  # another program: parsed as shell only
+
+
+def _uses_argparse(module: str) -> bool:
+    """Whether a module's command line is argparse's (only those are parsed without running the
+    job; a program with another parser, e.g. click's, is only checked to exist)."""
+    try:
+        spec = importlib.util.find_spec(module)
+        if spec is not None and spec.submodule_search_locations:       # a package: its __main__
+            spec = importlib.util.find_spec(module + ".__main__")
+    except ImportError:
+        return False
+    return bool(spec and spec.origin and spec.origin.endswith(".py")
+                and "argparse" in Path(spec.origin).read_text(errors="replace"))
 
 
 def _module_exists(module: str) -> bool:
