@@ -58,7 +58,7 @@ def _g(x, digits: int = 2) -> str:
         return "0"
     if abs(x) < 1e-3:
         return f"{x:.{digits - 1}e}"
-    return f"{x:.{digits}g}" if abs(x) < 10 ** digits else f"{x:,.0f}"
+    return f"{x:.{digits}g}" if abs(x) < min(10 ** digits, 1000) else f"{x:,.0f}"
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
