@@ -428,3 +428,14 @@ def test_fmpy_info_of_a_built_fmu_runs(build_dir):
                     assert done.returncode == 0, f"{s.where()}\n{done.stdout}{done.stderr}"
                     ran += 1
     assert ran >= 1
+
+
+def test_the_readme_python_examples_run(build_dir, tmp_path):
+    """README's Python examples really run, from a folder whose build/ is the test run's build."""
+    (tmp_path / "build").symlink_to(build_dir, target_is_directory=True)
+    blocks = python_blocks(ROOT / "README.md")
+    for line, code in blocks:
+        done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, f"README.md:{line}: the example fails:\n{done.stderr[-2000:]}"
+    assert blocks
