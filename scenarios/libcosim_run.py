@@ -55,15 +55,13 @@ sequence fmpy gives libcosim's results bit for bit (tests/test_libcosim.py).
 from __future__ import annotations
 
 import argparse
-import json
-import signal
-import subprocess
 import sys
-import tempfile
 from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
 from pathlib import Path
 
 import numpy as np
+
+from scenarios import child_run
 
 NS_PER_S = 1_000_000_000
 CHILD_TIMEOUT = 300.0      # s: a bound for one child run (ours take about a second)
@@ -283,52 +281,13 @@ def in_child(kind: str, timeout: float = CHILD_TIMEOUT, **kwargs) -> np.ndarray:
 def in_children(jobs: list[tuple[str, dict]], timeout: float = CHILD_TIMEOUT) -> list[np.ndarray]:
     """Several runs ``(kind, kwargs)`` one after the other in one child process (one start-up
     instead of one per run); any failure fails them all, as in :func:`in_child`."""
-    spec = json.dumps([{"kind": kind, "kwargs": {k: str(v) if isinstance(v, Path) else v
-                                                  for k, v in kwargs.items()}}
-                       for kind, kwargs in jobs])
-    what = "libcosim " + ", ".join(kind for kind, _ in jobs) + " run" + "s" * (len(jobs) > 1)
-    with tempfile.TemporaryDirectory(prefix="libcosim_") as tmp:
-        out = Path(tmp) / "results.npz"
-        try:
-            proc = subprocess.run([sys.executable, __file__, "--child", spec, str(out)],
-                                  capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired as exc:
-            raise LibcosimError(f"{what} did not end within {timeout:g} s; its log:\n"
-                                f"{_tail(exc.stderr)}") from None
-        if proc.returncode != 0:
-            raise LibcosimError(f"{what} {_how(proc.returncode)}; its log:\n{_tail(proc.stderr)}")
-        with np.load(out) as results:
-            return [results[str(i)] for i in range(len(jobs))]
-
-
-def _how(returncode: int) -> str:
-    if returncode < 0:
-        try:
-            name = signal.Signals(-returncode).name
-        except ValueError:
-            name = f"signal {-returncode}"
-        return f"was killed by {name} (exit {128 - returncode} in a shell)"
-    return f"exited with status {returncode}"
-
-
-def _tail(text, lines: int = 40) -> str:
-    if isinstance(text, bytes):
-        text = text.decode("utf-8", "replace")
-    return "\n".join((text or "").splitlines()[-lines:])
+    return child_run.in_children(__file__, jobs, timeout, LibcosimError, "libcosim")
 
 
 def _child(spec: str, out: str) -> int:
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     log_output_level(CosimLogLevel.INFO)
-    results = {}
-    for i, job in enumerate(json.loads(spec)):
-        try:
-            results[str(i)] = RUNS[job["kind"]](**job["kwargs"])
-        except (LibcosimError, KeyError, TypeError, ValueError) as exc:
-            print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
-            return 1
-    np.savez(out, **results)
-    return 0
+    return child_run.child_main(RUNS, (LibcosimError, KeyError, TypeError, ValueError), spec, out)
 
 
 def _start_values(pairs) -> dict:

@@ -1,0 +1,76 @@
+"""Runs of a co-simulation master in a child process, bounded in time.
+
+Masters written in C++ (libcosim, ecos) may end their whole process when an FMU
+refuses (an uncaught exception in a worker thread: std::terminate, SIGABRT). A
+module driving such a master defines its runs as functions returning a structured
+array, and calls :func:`in_children` with them: the child (the module run as a
+script with ``--child``, whose ``main`` hands over to :func:`child_main`) makes
+the runs one after the other and saves their results; an abort, failure or
+time-out becomes the module's error type carrying the child's log and how it ended.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+def in_children(script, jobs: list[tuple[str, dict]], timeout: float, error: type[Exception],
+                master: str) -> list[np.ndarray]:
+    """Run ``jobs`` [(kind, kwargs)] in one child ``python script --child SPEC OUT``; kwargs
+    must be JSON-serialisable (paths may be Path objects). ``master`` names the master in
+    messages ("libcosim")."""
+    spec = json.dumps([{"kind": kind, "kwargs": {k: str(v) if isinstance(v, Path) else v
+                                                  for k, v in kwargs.items()}}
+                       for kind, kwargs in jobs])
+    what = f"{master} " + ", ".join(kind for kind, _ in jobs) + " run" + "s" * (len(jobs) > 1)
+    with tempfile.TemporaryDirectory(prefix=f"{master}_") as tmp:
+        out = Path(tmp) / "results.npz"
+        try:
+            proc = subprocess.run([sys.executable, str(script), "--child", spec, str(out)],
+                                  capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired as exc:
+            raise error(f"{what} did not end within {timeout:g} s; its log:\n"
+                        f"{tail(exc.stderr)}") from None
+        if proc.returncode != 0:
+            raise error(f"{what} {how(proc.returncode)}; its log:\n{tail(proc.stderr)}")
+        with np.load(out) as results:
+            return [results[str(i)] for i in range(len(jobs))]
+
+
+def child_main(runs: dict[str, Callable[..., np.ndarray]], errors: tuple[type[Exception], ...],
+               spec: str, out: str) -> int:
+    """The child's side: make the runs of ``spec``, save their results to ``out`` (exit 0), or
+    print the first failure of type ``errors`` and exit 1."""
+    results = {}
+    for i, job in enumerate(json.loads(spec)):
+        try:
+            results[str(i)] = runs[job["kind"]](**job["kwargs"])
+        except errors as exc:
+            print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+    np.savez(out, **results)
+    return 0
+
+
+def how(returncode: int) -> str:
+    """How a child ended, as a shell would tell it."""
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"was killed by {name} (exit {128 - returncode} in a shell)"
+    return f"exited with status {returncode}"
+
+
+def tail(text, lines: int = 40) -> str:
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", "replace")
+    return "\n".join((text or "").splitlines()[-lines:])
