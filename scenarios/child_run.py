@@ -22,10 +22,11 @@ import numpy as np
 
 
 def in_children(script, jobs: list[tuple[str, dict]], timeout: float, error: type[Exception],
-                master: str) -> list[np.ndarray]:
+                master: str, check: Callable[[str], str | None] | None = None) -> list[np.ndarray]:
     """Run ``jobs`` [(kind, kwargs)] in one child ``python script --child SPEC OUT``; kwargs
     must be JSON-serialisable (paths may be Path objects). ``master`` names the master in
-    messages ("libcosim")."""
+    messages ("libcosim"). ``check``, given the child's output (stdout, then stderr) of a run
+    that ended well, returns what went wrong that the master did not report, or None."""
     spec = json.dumps([{"kind": kind, "kwargs": {k: str(v) if isinstance(v, Path) else v
                                                   for k, v in kwargs.items()}}
                        for kind, kwargs in jobs])
@@ -40,6 +41,9 @@ def in_children(script, jobs: list[tuple[str, dict]], timeout: float, error: typ
                         f"{tail(exc.stderr)}") from None
         if proc.returncode != 0:
             raise error(f"{what} {how(proc.returncode)}; its log:\n{tail(proc.stderr)}")
+        problem = check(proc.stdout + proc.stderr) if check else None
+        if problem:
+            raise error(f"{what}: {problem}")
         with np.load(out) as results:
             return [results[str(i)] for i in range(len(jobs))]
 
