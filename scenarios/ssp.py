@@ -63,6 +63,10 @@ CONNECTIONS = ([("satellite", w, "detumbler", w) for w in cosim.OMEGA] +
                [("detumbler", t, "satellite", te) for t, te in zip(cosim.TAU, cosim.TAU_EXT)])
 # outputs exposed as connectors beyond the connected ones, so every tool records them
 EXTRA_OUTPUTS = {"satellite": ["T_rot"], "detumbler": ["saturated"]}
+# One name for every component's parameter set: a consumer that applies a set only by name (ecos:
+# init(parameter_set=...), its CLI's --parameterSet) applies the whole system's with that one name;
+# libcosim applies each component's first set without being asked.
+PARAMETER_SET = "Detumble"
 # the controller's parameters bound explicitly (their values: the FMU's own start values)
 CONTROLLER_PARAMETERS = ["K", "tau_max", "omega_ref[1]", "omega_ref[2]", "omega_ref[3]"]
 
@@ -138,7 +142,7 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
         binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
         pvalues = ET.SubElement(binding, _q("ssd", "ParameterValues"))
         pset = ET.SubElement(pvalues, _q("ssv", "ParameterSet"),
-                             {"version": "1.0", "name": f"{comp}_parameters"})
+                             {"version": "1.0", "name": PARAMETER_SET})
         params = ET.SubElement(pset, _q("ssv", "Parameters"))
         variables = {v.name: v for v in mds[comp].modelVariables}
         for name, value in values[comp].items():

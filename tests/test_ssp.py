@@ -127,7 +127,7 @@ FAULTS = {
                        "detumbler: source 'resources/Nothing.fmu' is not an FMU inside"),
     "ssd-schema": ('version="1.0" name="Detumble"', 'version="one" name="Detumble"',
                    "SystemStructure.ssd: Failed to validate"),
-    "ssv-schema": ('<ssv:ParameterSet version="1.0" name="satellite_parameters">',
+    "ssv-schema": (f'<ssv:ParameterSet version="1.0" name="{ssp.PARAMETER_SET}">',
                    '<ssv:ParameterSet version="1.0">',            # its name is required
                    "parameter set None: Failed to validate"),
     "experiment": ('stopTime="200.0"', 'stopTime="-1.0"',
@@ -167,10 +167,10 @@ def with_parameter_file(package, dest, edit=lambda t: t, ssv_name="resources/det
     """The package with the detumbler's parameters in a file resources/detumbler.ssv that its
     binding references (``edit`` applies to that file's text)."""
     text = ssd_text(package)
-    binding = re.search(r"<ssd:ParameterBinding>\s*<ssd:ParameterValues>\s*"
-                        r'(<ssv:ParameterSet version="1.0" name="detumbler_parameters">.*?'
-                        r"</ssv:ParameterSet>)\s*</ssd:ParameterValues>\s*</ssd:ParameterBinding>",
-                        text, re.S)
+    binding = re.compile(r"<ssd:ParameterBinding>\s*<ssd:ParameterValues>\s*"
+                         r"(<ssv:ParameterSet .*?</ssv:ParameterSet>)\s*</ssd:ParameterValues>\s*"
+                         r"</ssd:ParameterBinding>", re.S).search(
+                             text, text.index('<ssd:Component name="detumbler"'))
     pset = binding.group(1).replace("<ssv:ParameterSet ",
                                     f'<ssv:ParameterSet xmlns:ssv="{ssp.NS["ssv"]}" ', 1)
     ssd = text.replace(binding.group(0),
