@@ -7,8 +7,8 @@ The build (``fmu_src/fmu_build.py``, i.e. ``python3 dev.py build``) writes the
 package next to the FMUs it built. An SSP (System Structure and
 Parameterization, Modelica Association, 1.0 of 2019-03-05) is a zip with
 ``SystemStructure.ssd`` at its root and the FMUs under ``resources/``; tools
-that load it (libcosim, fmpy, OMSimulator ...) build the same co-simulation
-that ``scenarios/cosim.py`` drives by hand:
+that load it (libcosim, ecos, fmpy, fmu-manipulation-toolbox ...) build the same
+co-simulation that ``scenarios/cosim.py`` drives by hand:
 
     satellite: Satellite.fmu with m0 = 0.1 kg (cosim.SATELLITE_START)
     detumbler: Detumbler.fmu with its gains K, tau_max and omega_ref bound explicitly
@@ -18,16 +18,20 @@ that ``scenarios/cosim.py`` drives by hand:
     com.opensimulationplatform) its fixed-step algorithm at cosim.STEP s
 
 Connector names, kinds and types are taken from the FMUs' model descriptions,
-the parameters are component-level inline parameter sets (local names, as the
-standard's ParameterBindings section prescribes for a binding on a component;
-the values are in the FMUs' own units: no ssc:Unit is referenced, so no tool
-converts them). Rules of the standard the XML schema cannot express are
-checked by :func:`check_ssp`.
+the parameters are component-level inline parameter sets, all named
+PARAMETER_SET (local names, as the standard's ParameterBindings section
+prescribes for a binding on a component; the values are in the FMUs' own units:
+no ssc:Unit is referenced, so no tool converts them): the one form that libcosim
+and ecos both apply and no consumer refuses (docs/ssp.md: which forms each
+reads). Rules of the standard the XML schema cannot express are checked by
+:func:`check_ssp`.
 
 fmpy 0.3.32's ``fmpy.ssp.simulation.simulate_ssp`` reads these bindings but
 never applies them (it applies only its ``parameter_set`` argument, with
 hierarchical names ``satellite.m0``); :func:`fmpy_parameter_set` turns the
-package's own bindings into that argument.
+package's own bindings into that argument. ecos applies them when given the
+set's name; fmu-manipulation-toolbox's container reads none of them
+(scenarios/ssp_container.py builds one that carries them).
 """
 from __future__ import annotations
 
