@@ -52,12 +52,24 @@ def build_container(package, dest, step: float = STEP) -> Path:
     """Write the container FMU ``dest`` of the SSP ``package`` at communication step ``step``,
     its components' parameter bindings as the container's start values."""
     from fmpy.ssp.ssd import find_components, read_ssd
-    from fmu_manipulation_toolbox.assembly import Assembly
 
     package, dest = Path(package).resolve(), Path(dest).resolve()
     sources = {c.name: Path(c.source).name for c in find_components(read_ssd(str(package)).system)}
     values = bindings(package)
-    logging.getLogger("fmu_manipulation_toolbox").setLevel(logging.ERROR)   # one line per port
+    # it logs every port left unconnected (F_ext, by design; the Satellite's outputs), the inputs
+    # at its error level; what fails raises FMUContainerError / AssemblyError all the same
+    log = logging.getLogger("fmu_manipulation_toolbox")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        return _build(package, dest, step, sources, values)
+    finally:
+        log.setLevel(level)
+
+
+def _build(package: Path, dest: Path, step: float, sources: dict, values: dict) -> Path:
+    from fmu_manipulation_toolbox.assembly import Assembly
+
     with tempfile.TemporaryDirectory(prefix="ssp_container_") as tmp:
         work = Path(tmp)
         shutil.copyfile(package, work / package.name)   # it extracts the FMUs next to the package
