@@ -13,6 +13,9 @@ whose principal axes make the same loop converge far faster.
 """
 from __future__ import annotations
 
+import os
+import shutil
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -154,6 +157,9 @@ def test_container_in_fmpy_equals_cosim_jacobi(container, jacobi, plain_cube):
     assert_corner_mass_applied(omega_norm(res), jacobi, plain_cube)
 
 
+@pytest.mark.skipif(shutil.which(os.environ.get("CC", "gcc")) is None, reason="no C compiler")
+@pytest.mark.skipif(not sysconfig.get_config_var("Py_ENABLE_SHARED"),
+                    reason="Python was built without a shared libpython")
 def test_container_in_the_c_host_equals_cosim_jacobi(container, jacobi, plain_cube, tmp_path):
     """tests/c_host/fmu_run.c, a C master that knows nothing of Python or of containers, runs
     the container FMU (its C binary, the nested Python FMUs) with no set-up."""
