@@ -10,6 +10,7 @@ time-out becomes the module's error type carrying the child's log and how it end
 """
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import subprocess
@@ -61,6 +62,47 @@ def child_main(runs: dict[str, Callable[..., np.ndarray]], errors: tuple[type[Ex
             return 1
     np.savez(out, **results)
     return 0
+
+
+# --- the command line these masters share ----------------------------------------------------
+
+def master_parser(description: str) -> argparse.ArgumentParser:
+    """``KIND PATH [--stop] [--step] [--start NAME=VALUE ...] [--out CSV]``: an FMU alone or an
+    SSP system in one master."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("kind", choices=["fmu", "ssp"], help="an FMU alone or an SSP system")
+    parser.add_argument("path", type=Path)
+    parser.add_argument("--stop", type=float, default=None, help="stop time, s "
+                        "(default: the SSP's DefaultExperiment; 10 s for an FMU)")
+    parser.add_argument("--step", type=float, default=None, help="communication step, s "
+                        "(default: the SSP's OSP annotation; 0.1 s for an FMU)")
+    parser.add_argument("--start", nargs="*", metavar="NAME=VALUE", help="FMU start values")
+    parser.add_argument("--out", type=Path, default=None, help="write the result as CSV")
+    return parser
+
+
+def start_values(pairs) -> dict:
+    """``--start`` pairs NAME=VALUE as {name: float}."""
+    out = {}
+    for pair in pairs or []:
+        name, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--start {pair!r}: expected NAME=VALUE")
+        out[name] = float(value)
+    return out
+
+
+def report(master: str, res: np.ndarray, out: Path | None, exact_time: bool = False) -> None:
+    """Write the result as CSV (names quoted: fmpy's write_csv) and print its last row (its time
+    to the last bit with exact_time)."""
+    if out:
+        from fmpy.util import write_csv
+        write_csv(str(out), res)
+    last = {n: float(res[n][-1]) for n in res.dtype.names}
+    t = last.pop("time")
+    print(f"{master}: {len(res) - 1} steps to t = {repr(t) if exact_time else format(t, 'g')} s; "
+          "last values: " + ", ".join(f"{k} = {v:.6g}" for k, v in last.items())
+          + (f" -> {out}" if out else ""))
 
 
 def how(returncode: int) -> str:

@@ -54,7 +54,6 @@ sequence fmpy gives libcosim's results bit for bit (tests/test_libcosim.py).
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
 from pathlib import Path
@@ -290,42 +289,17 @@ def _child(spec: str, out: str) -> int:
     return child_run.child_main(RUNS, (LibcosimError, KeyError, TypeError, ValueError), spec, out)
 
 
-def _start_values(pairs) -> dict:
-    out = {}
-    for pair in pairs or []:
-        name, sep, value = pair.partition("=")
-        if not sep:
-            raise SystemExit(f"--start {pair!r}: expected NAME=VALUE")
-        out[name] = float(value)
-    return out
-
-
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--child"]:
         return _child(*argv[1:3])
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("kind", choices=["fmu", "ssp"], help="an FMU alone or an SSP system")
-    parser.add_argument("path", type=Path)
-    parser.add_argument("--stop", type=float, default=None, help="stop time, s "
-                        "(default: the SSP's DefaultExperiment; 10 s for an FMU)")
-    parser.add_argument("--step", type=float, default=None, help="communication step, s "
-                        "(default: the SSP's OSP annotation; 0.1 s for an FMU)")
-    parser.add_argument("--start", nargs="*", metavar="NAME=VALUE", help="FMU start values")
-    parser.add_argument("--out", type=Path, default=None, help="write the result as CSV")
-    args = parser.parse_args(argv)
+    args = child_run.master_parser(__doc__.splitlines()[0]).parse_args(argv)
     if args.kind == "fmu":
         res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
-                       start=_start_values(args.start))
+                       start=child_run.start_values(args.start))
     else:
         res = in_child("ssp", ssp=args.path, stop_time=args.stop, step=args.step)
-    if args.out:
-        from fmpy.util import write_csv
-        write_csv(str(args.out), res)
-    last = {n: float(res[n][-1]) for n in res.dtype.names}
-    print(f"libcosim: {len(res) - 1} steps to t = {last.pop('time'):g} s; last values: "
-          + ", ".join(f"{k} = {v:.6g}" for k, v in last.items())
-          + (f" -> {args.out}" if args.out else ""))
+    child_run.report("libcosim", res, args.out)
     return 0
 
 

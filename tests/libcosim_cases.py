@@ -1,10 +1,10 @@
-"""The libcosim tests' cases and comparisons (tests/test_libcosim.py, tests/test_ssp.py and the
-figures script tests/libcosim_figures.py share them)."""
+"""The other masters' tests' cases and comparisons (tests/test_libcosim.py, tests/test_ssp.py,
+tests/test_ecos.py, tests/test_ssp_consumers.py and the figures scripts share them)."""
 from __future__ import annotations
 
 import numpy as np
 
-from scenarios import cosim
+from scenarios import cosim, harness
 
 STEP = 0.1
 LOOP_STOP = 30.0        # s: past the detumble time (28.8 s in the Jacobi ordering at h = 0.1 s)
@@ -34,3 +34,21 @@ def assert_matches_jacobi(res, ref):
     tau = columns(res, cosim.TAU, "detumbler.")
     assert np.allclose(tau[:-1], columns(ref, cosim.TAU)[:-1], rtol=0, atol=1e-15)
     assert np.allclose(res["satellite.T_rot"], ref["T_rot"], rtol=0, atol=1e-12 * ref["T_rot"][0])
+
+
+def fmpy_stepped(fmu, start, steps, names) -> np.ndarray:
+    """fmpy's FMU2Slave stepped as another master steps it: fmi2DoStep(t, h) for each (t, h) of
+    ``steps``; the values of ``names`` after initialization and after each step."""
+    slave = harness.Slave(fmu, "fmpy", harness.Log())
+    try:
+        slave.set_start(start)
+        slave.inst.setupExperiment(startTime=steps[0][0] if steps else 0.0)
+        slave.inst.enterInitializationMode()
+        slave.inst.exitInitializationMode()
+        rows = [slave.get(names)]
+        for t, h in steps:
+            slave.inst.doStep(t, h)
+            rows.append(slave.get(names))
+    finally:
+        slave.close()
+    return np.array(rows)

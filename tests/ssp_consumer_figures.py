@@ -72,14 +72,15 @@ def main(build: Path) -> None:
         line("fmucontainer -container Detumble.ssp:0.1 [vs m0 = 0]",
              harness.simulate(Path(tmp) / "Detumble.fmu", STOP, STEP, outputs=outputs), plain)
     print("Single FMUs in ecos against fmpy stepped on ecos's clock (tests/test_ecos.py):")
-    from test_ecos import CASES, fmpy_on_ecos_clock
+    from libcosim_cases import fmpy_stepped
+    from test_ecos import CASES, ecos_clock
     runs = ecos_run.in_children([("fmu", {"fmu": build / f"{m}.fmu", "stop_time": stop,
                                           "step": STEP, "start": start})
                                  for m, start, stop in CASES.values()])
     for (case, (model, start, _stop)), res in zip(CASES.items(), runs):
         names = [n for n in res.dtype.names if n != "time"]
-        other = fmpy_on_ecos_clock(build / f"{model}.fmu", start, len(res) - 1, names)
-        diff = np.max(np.abs(columns(res, names) - other[:, 1:]))
+        other = fmpy_stepped(build / f"{model}.fmu", start, ecos_clock(len(res) - 1), names)
+        diff = np.max(np.abs(columns(res, names) - other))
         print(f"  {case}: {len(res) - 1} steps to t = {float(res['time'][-1])!r} s, "
               f"{len(names)} outputs, max |ecos - fmpy| = {diff:.1e}")
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from libcosim_cases import columns
+from libcosim_cases import columns, fmpy_stepped
 from scenarios import ecos_run, harness
 from system_packages import require_debian
 
@@ -39,23 +39,13 @@ def ecos_runs(build_dir):
     return dict(zip(CASES, ecos_run.in_children(jobs)))
 
 
-def fmpy_on_ecos_clock(fmu, start, n_steps, names):
-    """fmpy's FMU2Slave stepped as ecos steps: fmi2DoStep(t_k, h), t_(k+1) = t_k + h."""
-    slave = harness.Slave(fmu, "fmpy", harness.Log())
-    t, rows = 0.0, []
-    try:
-        slave.set_start(start)
-        slave.inst.setupExperiment(startTime=t)
-        slave.inst.enterInitializationMode()
-        slave.inst.exitInitializationMode()
-        rows.append([t, *slave.get(names)])
-        for _ in range(n_steps):
-            slave.inst.doStep(t, STEP)
-            t += STEP
-            rows.append([t, *slave.get(names)])
-    finally:
-        slave.close()
-    return np.array(rows)
+def ecos_clock(n_steps: int) -> list[tuple[float, float]]:
+    """The (t_k, h) ecos passes to fmi2DoStep: t_(k+1) = t_k + h, accumulated."""
+    steps, t = [], 0.0
+    for _ in range(n_steps):
+        steps.append((t, STEP))
+        t += STEP
+    return steps
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -69,12 +59,13 @@ def test_fmu_in_ecos_gives_fmpys_outputs(build_dir, ecos_runs, case):
                      and v.causality in ("output", "calculatedParameter")]
     n = round(stop / STEP)
     assert len(res) == n + 1                      # every communication point, t = 0 included
-    ref = fmpy_on_ecos_clock(fmu, start, n, names)
-    assert np.array_equal(res["time"], ref[:, 0])             # the same accumulated clock
+    clock = ecos_clock(n)
+    ref = fmpy_stepped(fmu, start, clock, names)
+    assert np.array_equal(res["time"], [0.0] + [t + h for t, h in clock])   # the same clock
     assert res["time"][-1] != n * STEP                        # which is not fmpy's k h
     assert res["time"][-1] == pytest.approx(stop, abs=1e-12)
     got = columns(res, names)
-    bad = [names[j] for j in range(len(names)) if not np.array_equal(got[:, j], ref[:, 1 + j])]
+    bad = [names[j] for j in range(len(names)) if not np.array_equal(got[:, j], ref[:, j])]
     assert not bad, f"{case}: ecos and fmpy differ: {bad}"
     # the start values reached the FMU: the corner mass moves the centre of mass, the top spins
     if model == "Satellite":

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from libcosim_cases import CASES, LOOP_STOP, STEP, assert_matches_jacobi, columns
+from libcosim_cases import CASES, LOOP_STOP, STEP, assert_matches_jacobi, columns, fmpy_stepped
 from rigidfmu.core import control
 from scenarios import cosim, harness, libcosim_run
 
@@ -37,24 +37,6 @@ def libcosim_runs(build_dir):
                               "stop_time": LOOP_STOP, "step": STEP,
                               "satellite_start": cosim.SATELLITE_START}))
     return dict(zip([*CASES, "loop"], libcosim_run.in_children(jobs)))
-
-
-def fmpy_with_steps(fmu, start, times, names):
-    """fmpy's FMU2Slave stepped through the given communication points (as libcosim passes
-    them: t_k and t_(k+1) - t_k), the values of ``names`` at each."""
-    slave = harness.Slave(fmu, "fmpy", harness.Log())
-    try:
-        slave.set_start(start)
-        slave.inst.setupExperiment(startTime=times[0])
-        slave.inst.enterInitializationMode()
-        slave.inst.exitInitializationMode()
-        rows = [slave.get(names)]
-        for t0, t1 in zip(times[:-1], times[1:]):
-            slave.inst.doStep(t0, t1 - t0)
-            rows.append(slave.get(names))
-    finally:
-        slave.close()
-    return np.array(rows)
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -83,7 +65,8 @@ def test_fmu_in_libcosim_gives_fmpys_outputs(build_dir, libcosim_runs, case):
     ns = round(STEP * libcosim_run.NS_PER_S)
     times = [k * ns / libcosim_run.NS_PER_S for k in range(n + 1)]
     assert np.array_equal(lc["time"], times)
-    assert np.array_equal(fmpy_with_steps(fmu, start, times, names), a)
+    steps = [(t0, t1 - t0) for t0, t1 in zip(times[:-1], times[1:])]
+    assert np.array_equal(fmpy_stepped(fmu, start, steps, names), a)
 
 
 # --- the detumble loop through libcosim's API ----------------------------------------------------
