@@ -28,8 +28,10 @@ applies none and the FMUs run on their own start values. simulate_ssp passes
 
 Results: ``time`` and one field per variable, ``omega[1]`` for a single FMU,
 ``satellite.omega[1]`` for a system (ecos itself names them ``satellite::omega[1]``).
-Every run here is a child process (:func:`in_child`): ecos is C++ that an
-uncaught exception in a worker thread would end with the whole process.
+Every run here is a child process (:func:`in_child`): ecos is C++ driven through
+ctypes, and a fault in it would end the caller's process; the child also runs at
+ecos's debug log level, the only one at which ecos passes on an FMU's refusal,
+which it otherwise steps past (see :func:`_refusals`).
 """
 from __future__ import annotations
 
