@@ -226,9 +226,10 @@ def check_ssp(path) -> list[str]:
     .ssp files), the SSD and its inline parameter sets against the standard's XML schemas
     (fmpy ships them), and what the schemas cannot say: components are FMI 2.0 co-simulation
     FMUs inside the package, connector names, kinds and types match the FMUs' variables,
-    connections go from an output to an input of the same type, each input is fed once,
-    bound parameters exist, may be set and have values of their type, names are unique,
-    start time < stop time."""
+    connections go from an output to an input of the same type (or through the system's own
+    connectors: its inputs and parameters inward, its outputs outward), each input is fed once,
+    the components' bound parameters exist, may be set and have values of their type, names are
+    unique, start time < stop time. Bindings on the system itself are schema-checked only."""
     from lxml import etree
 
     problems: list[str] = []
@@ -267,7 +268,7 @@ def check_ssp(path) -> list[str]:
     system = root.find("ssd:System", NS)
     if system is None:
         return problems + ["no ssd:System"]
-    connectors: dict[str, dict[str, tuple[str, str]]] = {}     # element -> name -> (kind, type)
+    connectors: dict[str | None, dict] = {}      # element (None: the system) -> name -> (kind, type)
     seen = set()
     for el in system.iterfind("ssd:Elements/*", NS):
         name = el.get("name") or ""
@@ -278,17 +279,23 @@ def check_ssp(path) -> list[str]:
             problems.append(f"{name}: only components are expected here, found {el.tag}")
             continue
         problems += _check_component(el, name, files, connectors)
+    # the system's own connectors: a connection names one by leaving out its element
+    connectors[None] = {c.get("name"): (c.get("kind"), _connector_type(c))
+                        for c in system.iterfind("ssd:Connectors/ssd:Connector", NS)}
     fed = set()
     for c in system.iterfind("ssd:Connections/ssd:Connection", NS):
         a, ac, b, bc = (c.get(k) for k in ("startElement", "startConnector", "endElement",
                                            "endConnector"))
         start, end = connectors.get(a, {}).get(ac), connectors.get(b, {}).get(bc)
-        label = f"connection {a}.{ac} -> {b}.{bc}"
+        label = f"connection {a or SYSTEM_SIDE}.{ac} -> {b or SYSTEM_SIDE}.{bc}"
         if start is None or end is None:
             problems.append(f"{label}: a connector is not declared on its element")
             continue
-        if start[0] != "output" or end[0] != "input":
-            problems.append(f"{label}: goes from a {start[0]} to a {end[0]} (output -> input)")
+        if not _flows(a is None, start[0], b is None, end[0]):
+            problems.append(f"{label}: goes from a {start[0]} to a {end[0]}" +
+                            (" (output -> input)" if a is not None and b is not None else
+                             " (the system's input or parameter into the system, or an output"
+                             " out of it)"))
         if start[1] != end[1]:
             problems.append(f"{label}: types {start[1]} and {end[1]} differ")
         if (b, bc) in fed:
@@ -300,6 +307,25 @@ def check_ssp(path) -> list[str]:
         if not t0 < t1:
             problems.append(f"DefaultExperiment: startTime {t0} is not < stopTime {t1}")
     return problems
+
+
+SYSTEM_SIDE = "(system)"     # how a message names the system's own connector
+
+
+def _connector_type(c) -> str | None:
+    return next((child.tag.split("}")[1] for child in c
+                 if child.tag.startswith(f"{{{NS['ssc']}}}")), None)
+
+
+def _flows(from_system: bool, start_kind: str, to_system: bool, end_kind: str) -> bool:
+    """Whether a connection may go from a connector of kind start_kind to one of end_kind: between
+    elements from an output to an input; from the system's own input (or parameter) inward, to an
+    element's input (or parameter) or the system's output; from an element's output outward, to
+    the system's output."""
+    if from_system:
+        inward = {"input": ("input",), "parameter": ("input", "parameter")}.get(start_kind, ())
+        return (end_kind == "output") if to_system else end_kind in inward
+    return start_kind == "output" and end_kind in (("output",) if to_system else ("input",))
 
 
 def _check_component(el, name, files, connectors) -> list[str]:
@@ -318,8 +344,7 @@ def _check_component(el, name, files, connectors) -> list[str]:
     own = connectors.setdefault(name, {})
     for c in el.iterfind("ssd:Connectors/ssd:Connector", NS):
         cname, kind = c.get("name"), c.get("kind")
-        typ = next((child.tag.split("}")[1] for child in c
-                    if child.tag.startswith(f"{{{NS['ssc']}}}")), None)
+        typ = _connector_type(c)
         v = variables.get(cname)
         if v is None:
             problems.append(f"{name}.{cname}: no such variable in {source}")

@@ -193,6 +193,36 @@ def test_check_ssp_reads_parameter_files(package, tmp_path):
                for p in ssp.check_ssp(missing))
 
 
+def with_system_parameter(package, dest, kind: str = "parameter") -> Path:
+    """The package with m0 bound on the system instead of the satellite: a system connector m0
+    (of ``kind``), connected to the satellite's m0 connector, the system's binding setting it."""
+    text = ssd_text(package)
+    comp = text.index('<ssd:Component name="satellite"')
+    binding = re.compile(r"\s*<ssd:ParameterBindings>.*?</ssd:ParameterBindings>", re.S).search(
+        text, comp)
+    text = text[:binding.start()] + text[binding.end():]
+    m0 = '<ssd:Connector name="m0" kind="parameter"><ssc:Real /></ssd:Connector>'
+    text = text.replace('<ssd:Connector name="T_rot"', m0 + '<ssd:Connector name="T_rot"', 1)
+    system = (f'<ssd:Connectors>{m0.replace("parameter", kind)}</ssd:Connectors>' +
+              binding.group(0).strip())
+    text = text.replace(f'<ssd:System name="{ssp.SYSTEM}">',
+                        f'<ssd:System name="{ssp.SYSTEM}">{system}', 1)
+    text = text.replace("<ssd:Connections>", '<ssd:Connections><ssd:Connection startConnector="m0" '
+                        'endElement="satellite" endConnector="m0" />', 1)
+    return rewritten(package, dest, ssd=text)
+
+
+def test_check_ssp_reads_system_connectors(package, tmp_path):
+    """SSP 1.0 lets a connection name the system's own connector (no element): a system
+    parameter feeding the satellite's m0 is valid, a system output feeding it is not."""
+    good = with_system_parameter(package, tmp_path / "system.ssp")
+    read_ssd(str(good), validate=True)
+    assert ssp.check_ssp(good) == []
+    bad = ssp.check_ssp(with_system_parameter(package, tmp_path / "bad.ssp", kind="output"))
+    assert any("connection (system).m0 -> satellite.m0: goes from a output to a parameter" in p
+               for p in bad), bad
+
+
 def test_check_ssp_command_line(package, tmp_path, capsys):
     assert ssp.main(["--check", str(package)]) == 0
     assert capsys.readouterr().out.strip().endswith(": OK")
