@@ -108,6 +108,35 @@ def test_fmpy_applies_only_the_parameter_set_it_is_given(package, plain_cube):
     assert omega_norm(res)[-1] < 1e-20
 
 
+def test_the_system_level_form_is_refused_by_libcosim_and_ecos(package, tmp_path):
+    """m0 bound on the system and fed to the satellite through a system connector (valid SSP
+    1.0): libcosim and ecos read connections between components only and refuse the package;
+    fmucontainer makes the system connector a container parameter with the FMU's start, 0."""
+    from fmpy import read_model_description
+    from test_ssp import with_system_parameter
+    variant = with_system_parameter(package, tmp_path / "Detumble.ssp")
+    with pytest.raises(libcosim_run.LibcosimError, match=r"No such node \(<xmlattr>\.startElement\)"):
+        libcosim_run.in_child("ssp", timeout=60.0, ssp=variant, stop_time=1.0)
+    require_debian({"libtbb12": "/usr/lib/x86_64-linux-gnu/libtbb.so.12"})
+    pytest.importorskip("ecospy")
+    with pytest.raises(ecos_run.EcosError, match="ecos could not load it: No element named: "):
+        ecos_run.in_child("ssp", timeout=60.0, ssp=variant, stop_time=1.0)
+    made = fmucontainer(variant)
+    m0 = next(v for v in read_model_description(str(made)).modelVariables if v.name == "m0")
+    assert (m0.causality, float(m0.start)) == ("parameter", 0.0)
+
+
+def fmucontainer(package: Path) -> Path:
+    """`fmucontainer -container <package>:0.1` as a user runs it, beside the package."""
+    import subprocess
+    import sys
+    cli = Path(sys.executable).with_name("fmucontainer")
+    done = subprocess.run([str(cli), "-fmu-directory", str(package.parent), "-container",
+                           f"{package.name}:{STEP}"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return package.with_suffix(".fmu")
+
+
 # --- fmu-manipulation-toolbox's container FMU ---------------------------------------------------
 
 @pytest.fixture(scope="session")
@@ -125,17 +154,10 @@ def container_outputs() -> list[str]:
 def test_fmucontainer_itself_drops_the_bindings(package, tmp_path, plain_cube):
     """`fmucontainer -container Detumble.ssp:0.1`, as a user runs it: the container works, with
     m0 = 0 (fmu-manipulation-toolbox 2.0 reads no ParameterBinding)."""
-    import subprocess
-    import sys
-    work = tmp_path / "cli"
-    work.mkdir()
-    (work / "Detumble.ssp").write_bytes(Path(package).read_bytes())
-    cli = Path(sys.executable).with_name("fmucontainer")
-    done = subprocess.run([str(cli), "-fmu-directory", str(work), "-container", "Detumble.ssp:0.1"],
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
     from scenarios import harness
-    res = harness.simulate(work / "Detumble.fmu", STOP, STEP, outputs=container_outputs())
+    copy = tmp_path / "Detumble.ssp"
+    copy.write_bytes(Path(package).read_bytes())
+    res = harness.simulate(fmucontainer(copy), STOP, STEP, outputs=container_outputs())
     assert np.allclose(columns(res, cosim.OMEGA, "satellite."), columns(plain_cube, cosim.OMEGA),
                        rtol=0, atol=1e-12)
 
