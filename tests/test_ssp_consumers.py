@@ -2,7 +2,8 @@
 satellite in each (docs/ssp.md says what each reads and what a user does).
 
 All of them couple the loop as cosim.run_cosim(ordering="jacobi") does (each input lags one step,
-the controller starts from omega(t0)), so each is compared with that run over 60 s, and the corner
+the controller starts from omega(t0); fmpy's master exchanges nothing before the first step), so
+each is compared with that run and its matching options over 60 s, and the corner
 mass shows: |omega(60 s)| = 2.7e-8 rad/s with m0 = 0.1 kg, 3e-25 rad/s for the plain cube (m0 = 0),
 whose principal axes make the same loop converge far faster.
 - libcosim applies each component's first parameter set by itself;
