@@ -61,11 +61,11 @@ def ensure_venv(extras=("test", "bench")) -> None:
 
 def main(argv: list[str]) -> int:
     commands = {
-        "main": ["-m", "scenarios.main"],
+        "main": ["-m", "rigidfmu_scenarios.assignment.main"],
         "test": ["-m", "pytest", str(ROOT / "tests")],
         "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
-        "bench": ["-m", "scenarios.benchmark"],
-        "fuzz": ["-m", "scenarios.fuzz"],
+        "bench": ["-m", "rigidfmu_scenarios.measure.benchmark"],
+        "fuzz": ["-m", "rigidfmu_scenarios.measure.fuzz"],
         "crosscheck": ["-m", "rigidfmu_crosscheck.tree"],
     }
     if not argv or argv[0] not in commands:

@@ -27,7 +27,7 @@ from build_native import RECORD_NAME, compile_wrapper, install_into_fmu, python_
 
 PACKAGE = HERE / "rigidfmu"
 DEFAULT_DEST = HERE.parent / "build"
-SSP_SCRIPT = HERE.parent / "scenarios" / "ssp.py"   # scenarios.ssp writes the detumble loop's SSP package
+SSP_SCRIPT = HERE.parent / "scenarios" / "coupling" / "ssp.py"   # rigidfmu_scenarios.coupling.ssp: the SSP package
 
 # model identifier -> module inside rigidfmu that holds its FMI 2.0 class of that name
 MODELS = {
@@ -361,10 +361,10 @@ def main(argv=None) -> int:
         print(f"built {fmu}")
     loop = {"Satellite", "Detumbler"} <= {f.stem for f in built}
     if loop and not args.no_ssp and SSP_SCRIPT.is_file():
-        # the detumble loop as an SSP package next to its FMUs; scenarios/ssp.py defines the
-        # system (from scenarios/cosim.py), so it runs as that module, in its own process
-        subprocess.run([sys.executable, "-m", "scenarios.ssp", "--fmus", str(args.dest)], check=True,
-                       cwd=SSP_SCRIPT.parents[1])
+        # the detumble loop as an SSP package next to its FMUs; scenarios/coupling/ssp.py defines the
+        # system (from scenarios/coupling/cosim.py), so it runs as that module, in its own process
+        subprocess.run([sys.executable, "-m", "rigidfmu_scenarios.coupling.ssp", "--fmus", str(args.dest)], check=True,
+                       cwd=SSP_SCRIPT.parents[2])
     return 0
 
 

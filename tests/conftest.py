@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fmu_run import built_once
-from scenarios import harness
+from rigidfmu_scenarios import harness
 
 # fixtures that build FMUs: a test that uses one, directly or through another fixture, needs them
 BUILDING_FIXTURES = {"build_dir", "fmi3_dir", "nw_dir"}

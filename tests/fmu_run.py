@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from scenarios import harness
-from scenarios.harness import Log, mat, recorded, simulate, vec  # noqa: F401  (re-exported for the tests)
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.harness import Log, mat, recorded, simulate, vec  # noqa: F401  (re-exported for the tests)
 
 
 def refused(fmu, start=None, stop=1.0, dt=0.1, inputs=None, tol=None):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenarios import cosim
+from rigidfmu_scenarios.coupling import cosim
 
 STEP = 0.1
 LOOP_STOP = 30.0        # s: past the detumble time (28.8 s in the Jacobi ordering at h = 0.1 s)

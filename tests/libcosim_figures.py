@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios import cosim, harness, libcosim_run, ssp
+from rigidfmu_scenarios.coupling import cosim, libcosim_run, ssp
+from rigidfmu_scenarios import harness
 from libcosim_cases import CASES, LOOP_STOP, STEP, columns  # tests/, the script's own folder
 
 

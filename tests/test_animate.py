@@ -1,4 +1,4 @@
-"""The 3D pictures of scenarios/animate.py, drawn from real FMU output.
+"""The 3D pictures of scenarios/assignment/animate.py, drawn from real FMU output.
 
 Short runs through fmpy; frames are rendered to PNG and checked for content (not blank,
 the cube's and the disk's colours present, the scene moves); short GIFs are checked for
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from scenarios import animate as A
+from rigidfmu_scenarios.assignment import animate as A
 from fmu_run import mat, simulate, vec
 
 SAT_OUT = ([f"R[{i},{j}]" for i in (1, 2, 3) for j in (1, 2, 3)]

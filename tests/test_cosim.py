@@ -1,7 +1,7 @@
 """Detumbler.fmu and its co-simulation with Satellite.fmu (issue 5, section 5).
 
 The controller alone: its interface, its law against the core functions, direct
-feedthrough, refusals. Coupled through the fmpy master of scenarios/cosim.py:
+feedthrough, refusals. Coupled through the fmpy master of scenarios/coupling/cosim.py:
 omega is driven to zero, T_rot decreases at every communication step and by the
 work the controller's torque does, and the result converges at first order in
 the communication step. The same coupling as an fmpy container FMU.
@@ -17,7 +17,8 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from fmu_run import refused
-from scenarios import cosim, harness
+from rigidfmu_scenarios.coupling import cosim
+from rigidfmu_scenarios import harness
 from rigidfmu.core import control
 
 K, TAU_MAX = 5e-3, 1e-3

@@ -3,7 +3,7 @@
 The descending AGM once tested c_n = (a_n - b_n)/2 against 1e-16 a_n; for ~0.3 % of k^2 the
 two means settle on neighbouring floats, c_n stays at half an ulp and the loop never ended.
 
-Accuracy: against mpmath at 40 digits (scenarios/elliptic_accuracy.py, which prints the whole
+Accuracy: against mpmath at 40 digits (scenarios/measure/elliptic_accuracy.py, which prints the whole
 table; its samplers and oracles are used here with a fixed seed), and against scipy.special
 where scipy is accurate (dense vectorised samples). Errors are relative, in ulps (2^-52), at
 the very doubles the function received. The bounds are a few times what each function
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from scipy import special
 
-from scenarios import elliptic_accuracy as acc
+from rigidfmu_scenarios.measure import elliptic_accuracy as acc
 from rigidfmu.core import elliptic
 
 # k^2 for which the old termination test looped for ever (found by sampling uniformly in (0, 1))
@@ -194,7 +194,7 @@ def test_third_kind_series_against_mpmath(region):
     and n >= -1e4 (the table); the bound is 1024.
     A characteristic within ~1e-4 of 1, or below ~-1e5 with k^2 near 1, may refuse: the
     integrand is then so sharply peaked that 32768 samples do not resolve it (a named
-    ValueError; lagrange_flow then integrates instead, see the campaign scenarios/fuzz.py)."""
+    ValueError; lagrange_flow then integrates instead, see the campaign scenarios/measure/fuzz.py)."""
     rng = random.Random(SEED + 10 + acc.K2_REGIONS.index(region))
     done = 0
     for k2 in acc.k2_samples(region, 6, rng):

@@ -25,8 +25,8 @@ from fmpy.validation import validate_fmu
 
 from fmu_build import model_class
 from fmu_run import Log, built_once, recorded, refused, simulate
-from scenarios import harness
-from scenarios.harness import instantiate
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.harness import instantiate
 
 ROOT = Path(__file__).resolve().parents[1]
 FMI3_ERROR = 3

@@ -19,7 +19,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from fmu_run import start_vector as vec
-from scenarios.harness import listening, status_of, steps
+from rigidfmu_scenarios.harness import listening, status_of, steps
 
 MU = 6.674e-11 * 5.972e24
 
@@ -126,7 +126,7 @@ def test_serialized_state_continues_identically_in_a_fresh_instance(request, whi
 
 PROCESS_SCRIPT = textwrap.dedent('''
     import hashlib, sys
-    from scenarios.harness import Fmu, listening, steps
+    from rigidfmu_scenarios.harness import Fmu, listening, steps
     fmu = Fmu(sys.argv[1])
     blob = open(sys.argv[2], "rb").read()
     with listening():

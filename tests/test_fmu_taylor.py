@@ -2,7 +2,7 @@
 force on the orbit, a spin motor) through fmpy, against an independent reference.
 
 The oracle: scipy's DOP853 at rtol 1e-13 on the plain Newton-Euler equations (R as nine
-numbers; scenarios/peers.py's right-hand sides, which share no code with the FMUs' schemes),
+numbers; scenarios/measure/peers.py's right-hand sides, which share no code with the FMUs' schemes),
 integrated hold by hold on the same zero-order-hold inputs the master sets. A master sets the
 inputs before every doStep (also when they did not change, as fmpy's simulate_fmu does), at
 communication steps of 1 ms, 10 ms and 0.1 s over 100 s: attitude and omega within 1e-9,
@@ -22,8 +22,8 @@ from scipy.integrate import solve_ivp
 from rigidfmu.core.satellite import SatelliteParams, mass_properties
 from rigidfmu.core.so3 import rotation_angle
 from rigidfmu.core.spinner import euler_zxz_to_rot, initial_body_rate
-from scenarios.harness import Fmu
-from scenarios.peers import (ASYMMETRIC_CUBE, OMEGA0, R0, V0, j_body_start_values, satellite_rhs,
+from rigidfmu_scenarios.harness import Fmu
+from rigidfmu_scenarios.measure.peers import (ASYMMETRIC_CUBE, OMEGA0, R0, V0, j_body_start_values, satellite_rhs,
                              spinner_rhs)
 
 HORIZON = 100.0

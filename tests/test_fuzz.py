@@ -1,4 +1,4 @@
-"""A fixed-seed subset of the random-input campaign (scenarios/fuzz.py), and the step budget.
+"""A fixed-seed subset of the random-input campaign (scenarios/measure/fuzz.py), and the step budget.
 
 The campaign itself (`python3 dev.py fuzz`, 2,000 runs per FMU) is a script, not a test; here a
 few hundred of its runs with a seed of their own: each in its own process under a wall-clock
@@ -12,8 +12,8 @@ import re
 
 import pytest
 
-from scenarios import fuzz
-from scenarios.harness import listening, status_of
+from rigidfmu_scenarios.measure import fuzz
+from rigidfmu_scenarios.harness import listening, status_of
 
 RUNS = {"Satellite": 110, "Spinner": 110, "Detumbler": 30}
 SEED = 20261215

@@ -3,7 +3,7 @@
 The cube with its corner mass is symmetric about the diagonal; with the gravity gradient on,
 the FMU keeps the free precession exact and integrates only the torque's effect by Gauss
 collocation. Checked here: the collocation coefficients, the FMU (through fmpy) against
-scipy's DOP853 at rtol 1e-13 on the plain Newton-Euler equations (scenarios/references.py's
+scipy's DOP853 at rtol 1e-13 on the plain Newton-Euler equations (scenarios/measure/references.py's
 right-hand side), the invariant omega_3, and independence of the communication step and of
 the scheme's own step length.
 """
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from scenarios.references import dop853, satellite_rhs
+from rigidfmu_scenarios.measure.references import dop853, satellite_rhs
 from fmu_run import mat, simulate, vec
 from rigidfmu.core import gravity_gradient
 from rigidfmu.core.gravity_gradient import STAGES, gauss_collocation

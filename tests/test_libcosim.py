@@ -6,7 +6,7 @@ sequence fmpy gives them bit for bit. The Satellite + Detumbler loop coupled
 through libcosim's API is libcosim's fixed-step (Jacobi) algorithm: checked
 against the control law directly and against cosim.py's Jacobi ordering, and it
 detumbles at the time that ordering predicts. Every libcosim run is a child
-process (scenarios/libcosim_run.py): libcosim aborts its whole process when an
+process (scenarios/coupling/libcosim_run.py): libcosim aborts its whole process when an
 FMU refuses during initialization, and these tests show what a user gets then.
 """
 from __future__ import annotations
@@ -19,7 +19,8 @@ from fmpy import read_model_description
 
 from libcosim_cases import CASES, LOOP_STOP, STEP, assert_matches_jacobi, columns
 from rigidfmu.core import control
-from scenarios import cosim, harness, libcosim_run
+from rigidfmu_scenarios.coupling import cosim, libcosim_run
+from rigidfmu_scenarios import harness
 
 @pytest.fixture(scope="session")
 def detumbler_fmu(build_dir):

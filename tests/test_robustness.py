@@ -39,7 +39,7 @@ from hypothesis import strategies as st
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody
 from fmu_run import start_vector as vec
-from scenarios.harness import listening, status_of, steps
+from rigidfmu_scenarios.harness import listening, status_of, steps
 
 ROOT = Path(__file__).resolve().parents[1]
 G, M_EARTH, R_EARTH = 6.674e-11, 5.972e24, 6356e3
@@ -400,7 +400,7 @@ def test_spinner_extreme_parameter_values_are_accurate_or_refused(spin, case, ge
 
 BATTERY = textwrap.dedent('''
     import json, math, sys, time
-    from scenarios.harness import Fmu, listening, status_of, steps
+    from rigidfmu_scenarios.harness import Fmu, listening, status_of, steps
     fmu = Fmu(sys.argv[1])
     which = sys.argv[2]
     cfg = json.loads(sys.argv[3])
@@ -612,7 +612,7 @@ def test_tiny_and_huge_communication_steps(battery):
 
 FREE_TWICE = textwrap.dedent('''
     import sys
-    from scenarios.harness import Fmu, listening
+    from rigidfmu_scenarios.harness import Fmu, listening
     fmu = Fmu(sys.argv[1])
     with listening():
         s = fmu.start(fmu.new("twice"))
@@ -909,7 +909,7 @@ def test_instances_with_different_parameters_are_independent(sat, spin):
 
 MEMORY = textwrap.dedent('''
     import gc, json, sys
-    from scenarios.harness import Fmu, listening
+    from rigidfmu_scenarios.harness import Fmu, listening
     fmus = [Fmu(p) for p in sys.argv[2:]]
 
     def rss_kb():
@@ -954,7 +954,7 @@ def test_instantiate_and_free_1000_times_without_growing(satellite_fmu, spinner_
 
 DETERMINISM = textwrap.dedent('''
     import hashlib, sys
-    from scenarios.harness import Fmu, listening, steps
+    from rigidfmu_scenarios.harness import Fmu, listening, steps
     h = hashlib.sha256()
     with listening():
         for path, start, dt in [(sys.argv[1], {"m0": 0.1, "gravity_gradient": True, "r0[1]": 7e6,

@@ -250,7 +250,7 @@ def test_non_finite_input_is_refused_on_the_step(satellite_fmu):
 
 def test_negative_or_zero_communication_step_is_an_error(satellite_fmu):
     from fmpy import extract
-    from scenarios.harness import instantiate
+    from rigidfmu_scenarios.harness import instantiate
 
     md = read_model_description(str(satellite_fmu))
     fmu = instantiate(extract(str(satellite_fmu)), md)

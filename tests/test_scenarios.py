@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from scenarios import main as main_job
+from rigidfmu_scenarios.assignment import main as main_job
 
 
 @pytest.fixture(scope="module")

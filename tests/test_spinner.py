@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
 
-from scenarios.analysis import nutation_summary, zero_crossings
+from rigidfmu_scenarios.assignment.analysis import nutation_summary, zero_crossings
 from fmu_run import mat, refused, simulate, vec
 from rigidfmu.core.theory import LagrangeTop, pendulum_period
 

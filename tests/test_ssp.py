@@ -1,7 +1,7 @@
 """build/Detumble.ssp: the Satellite + Detumbler loop as an SSP 1.0 package (issue 13, item 4).
 
 The build writes it; it is valid SSP 1.0 (packaging, the standard's XML schemas
-and the rules they cannot express, checked by scenarios/ssp.py's check_ssp,
+and the rules they cannot express, checked by scenarios/coupling/ssp.py's check_ssp,
 which catches each kind of fault it looks for); libcosim's
 CosimExecution.from_ssp_file runs it as cosim.py's Jacobi ordering, fmpy's
 simulate_ssp as cosim.py's Jacobi ordering without an initial exchange (fmpy's
@@ -20,7 +20,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd
 
-from scenarios import cosim, libcosim_run, ssp
+from rigidfmu_scenarios.coupling import cosim, libcosim_run, ssp
 from libcosim_cases import assert_matches_jacobi, columns
 
 STEP = 0.1

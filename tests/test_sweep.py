@@ -1,4 +1,4 @@
-"""Parameter studies on Dask (scenarios/sweep.py): same table as a serial run, failing runs as
+"""Parameter studies on Dask (scenarios/studies/sweep.py): same table as a serial run, failing runs as
 rows, a killed worker's runs rerun exactly once.  One 2-worker LocalCluster for the module."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from scenarios import sweep
+from rigidfmu_scenarios.studies import sweep
 
 # short runs at a loose tolerance: the file must stay well under 90 s on two busy cores
 SPIN = dict(stop_time=4.0, output_interval=0.02, tolerance=1e-6)
@@ -233,7 +233,7 @@ def test_a_runner_killed_under_its_run_gives_an_error_row_and_the_next_run_a_new
 
 
 def test_limit_options_and_the_memory_verdict():
-    from scenarios.sweep_runner import exceeded_memory, size_text
+    from rigidfmu_scenarios.studies.sweep_runner import exceeded_memory, size_text
     assert sweep._size("4GiB") == 4 << 30 and sweep._size("512MiB") == 512 << 20
     assert sweep._size("1.5 G") == 3 << 29 and sweep._size("none") is None and sweep._size("0") is None
     for bad in ("12", "-1GiB", "4 GB of RAM"):

@@ -27,7 +27,7 @@ import psutil
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SWEEP = [sys.executable, str(ROOT / "scenarios" / "sweep.py"), "run"]
+SWEEP = [sys.executable, "-m", "rigidfmu_scenarios.studies.sweep", "run"]
 DASK = str(Path(sys.executable).with_name("dask"))
 
 # 12 runs of ~0.1 s CPU each: a worker killed at the first progress line (2 rows done) has runs
@@ -121,7 +121,7 @@ def runners_under(pid: int) -> list[psutil.Process]:
     out = []
     for k in kids:
         try:
-            if "scenarios.sweep_runner" in " ".join(k.cmdline()):
+            if "rigidfmu_scenarios.studies.sweep_runner" in " ".join(k.cmdline()):
                 out.append(k)
         except psutil.Error:
             pass

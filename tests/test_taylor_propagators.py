@@ -1,7 +1,7 @@
 """The Taylor-series propagators (core.taylor_attitude, core.orbit_step) against independent oracles.
 
 Oracles: scipy's DOP853 at rtol 1e-13 on the plain Newton-Euler equations (R as nine numbers;
-scenarios/peers.py's right-hand sides), integrated segment by segment on the same zero-order-
+scenarios/measure/peers.py's right-hand sides), integrated segment by segment on the same zero-order-
 hold inputs, and the closed forms of rigidfmu.core.theory (torque-free axisymmetric body,
 Lagrange top) and the universal-variable Kepler flow. Accuracy after 100 s at 1 ms, 10 ms and
 0.1 s communication steps: attitude and omega within 1e-9, position within 1e-6 relative
@@ -16,7 +16,8 @@ import math
 import numpy as np
 import pytest
 
-from scenarios.peers import ASYMMETRIC_CUBE, ASYMMETRIC_DISK, MU, OMEGA0, R0, V0, satellite_rhs, spinner_rhs, sym3
+from rigidfmu_scenarios.measure.peers import (ASYMMETRIC_CUBE, ASYMMETRIC_DISK, MU, OMEGA0, R0, V0, satellite_rhs,
+                                              spinner_rhs, sym3)
 from rigidfmu.core.integrators import StepBudgetExceeded, kepler_flow
 from rigidfmu.core.orbit_step import KeplerDense, TaylorOrbit
 from rigidfmu.core.satellite import SatelliteParams, mass_properties

@@ -18,7 +18,7 @@ PRELUDE = """
 import inspect, resource, sys
 import numpy.fft
 numpy.fft.rfft([1.0, 2.0])          # numpy imports its FFT module lazily: map it before the limit
-from scenarios.harness import Fmu, listening, status_of
+from rigidfmu_scenarios.harness import Fmu, listening, status_of
 f = Fmu(sys.argv[1])
 
 

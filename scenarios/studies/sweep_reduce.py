@@ -13,7 +13,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from scenarios.analysis import nutation_summary, zero_crossings
+from rigidfmu_scenarios.assignment.analysis import nutation_summary, zero_crossings
 
 NUTATION_COLUMNS = ("theta_min", "theta_max", "nutation_period", "mean_precession_rate")
 _KINDS = ("initial", "final", "min", "max", "mean", "drift", "period")

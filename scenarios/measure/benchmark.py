@@ -12,7 +12,7 @@ times anything. Reference integrations use scipy's solve_ivp(DOP853). The
 co-simulation costs (issue 15: inputs set every step, against a trivial FMU
 with as many outputs and input sets) and the peers (issue 17: Basilisk and
 MuJoCo, the optional ``peers`` extra that ``dev.py bench`` installs; a peer
-that is not installed is skipped with a note) come from scenarios/peer_table.py.
+that is not installed is skipped with a note) come from scenarios/measure/peer_table.py.
 """
 from __future__ import annotations
 
@@ -35,11 +35,11 @@ from fmpy import read_model_description
 from rigidfmu.core.integrators import kepler_flow
 from rigidfmu.core.so3 import rotation_angle
 from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period
-from scenarios import harness
-from scenarios.harness import Fmu, mat, simulate, vec
-from scenarios.references import MU, dop853, satellite_rhs, spinner_energy, spinner_rhs
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.harness import Fmu, mat, simulate, vec
+from rigidfmu_scenarios.measure.references import MU, dop853, satellite_rhs, spinner_energy, spinner_rhs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 R0 = 42356e3 * np.array([0.5, 0.5, math.sqrt(0.5)])
 OMEGA0 = np.deg2rad([60.0, 80.0, 100.0])
 
@@ -80,7 +80,7 @@ def build(dest: Path) -> dict:
     subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
     fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
     fmus.update({f"Trivial{n}": dest / f"Trivial{n}.fmu" for n in output_counts})
-    from scenarios import peer_table     # here: it imports this module
+    from rigidfmu_scenarios.measure import peer_table     # here: it imports this module
     fmus.update(peer_table.build_trivial_inputs(dest))
     return fmus
 
@@ -136,7 +136,7 @@ def target_coupling(fmus, n_steps, repeats):
     return out
 
 
-# --- against the references (scenarios.references: DOP853) ------------------------------------
+# --- against the references (rigidfmu_scenarios.measure.references: DOP853) ------------------------------------
 
 def satellite_errors(r, R, t, J, v0):
     r_exact, _ = kepler_flow(R0, v0, MU, t)
@@ -367,13 +367,13 @@ def main(argv=None) -> int:
             results["growth"] = target_growth(fmus, 1.0 if q else 10.0)
         if "sweep" in wanted:
             try:
-                from scenarios import sweep
+                from rigidfmu_scenarios.studies import sweep
                 print("6. sweep speed-up ...", flush=True)
                 r = results["sweep"] = sweep.measure_speedup(fmus["Spinner"], n_runs=8 if q else 32)
                 r.update(target=1.7, passed=r["speedup"] >= 1.7)    # issue 8: 2 workers vs 1
             except (ImportError, AttributeError) as exc:
                 results["sweep"] = dict(skipped=str(exc))
-        from scenarios import peer_table, peers
+        from rigidfmu_scenarios.measure import peer_table, peers
         if "cosim" in wanted:
             print("7. co-simulation: inputs set every step (issue 15) ...", flush=True)
             rows = peer_table.table_cosim(fmus, 1 if q else 3, q)
@@ -392,7 +392,7 @@ def main(argv=None) -> int:
             print(f"{key:>13}: {verdict(key, results[key])}")
             if key not in ("cosim", "peers"):
                 print(textwrap.indent(json.dumps(results[key], indent=1, default=float)[:2000], "    "))
-    from scenarios import peer_table
+    from rigidfmu_scenarios.measure import peer_table
     peer_table.print_tables({k: results[k]["rows"] for k in ("cosim", "peers") if k in results})
     print(f"\nwritten: {args.out}")
     return 0

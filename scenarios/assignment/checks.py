@@ -1,6 +1,6 @@
 """Print the measured errors of the FMUs against closed forms (the figures the tests bound).
 
-    .venv/bin/python scenarios/checks.py [--build build]
+    .venv/bin/python scenarios/assignment/checks.py [--build build]
 
 Every number is measured from FMU output through fmpy; the tests in tests/
 assert bounds on the same quantities.
@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios import analysis
+from rigidfmu_scenarios.assignment import analysis
 from rigidfmu.core.so3 import expm_so3, rotation_angle
 from rigidfmu.core.theory import (AxisymmetricFreeBody, LagrangeTop, kepler_period, radial_fall_time,
                                   semi_major_axis)
-from scenarios.harness import Log, mat, simulate, vec
+from rigidfmu_scenarios.harness import Log, mat, simulate, vec
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MU, R_EARTH = 6.674e-11 * 5.972e24, 6356e3
 OMEGA0 = np.deg2rad([60.0, 80.0, 100.0])
 R0 = 42356e3 * np.array([0.5, 0.5, math.sqrt(0.5)])

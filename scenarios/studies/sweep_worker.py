@@ -35,15 +35,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from scenarios.sweep_reduce import failed_row
-from scenarios.sweep_runner import recv, send, size_text
-from scenarios.sweep_spec import Spec
+from rigidfmu_scenarios.studies.sweep_reduce import failed_row
+from rigidfmu_scenarios.studies.sweep_runner import recv, send, size_text
+from rigidfmu_scenarios.studies.sweep_spec import Spec
 
-HERE = Path(__file__).resolve().parent
+PACKAGE = Path(__file__).resolve().parents[1]   # scenarios/: the package rigidfmu_scenarios
 
-# what the runner process imports (scenarios.sweep_runner and what it runs)
-RUNNER_MODULES = ("__init__", "harness", "analysis", "sweep_spec", "sweep_reduce", "sweep_instance",
-                  "sweep_runner")
+# what the runner process imports (rigidfmu_scenarios.studies.sweep_runner and what it runs)
+RUNNER_MODULES = ("__init__", "harness", "assignment/__init__", "assignment/analysis", "studies/__init__",
+                  "studies/sweep_spec", "studies/sweep_reduce", "studies/sweep_instance", "studies/sweep_runner")
 LOAD_TIMEOUT = 120.0   # s for a new runner to start and load an FMU (not counted in a run's limit)
 
 
@@ -66,13 +66,13 @@ class Payload:
 
 
 def sources_zip(modules: Sequence[str]) -> bytes:
-    """The scenarios modules as a zip that Python imports from (fixed timestamps: the same
+    """The package's modules (paths in it) as a zip that Python imports from (fixed timestamps: the same
     sources always give the same bytes)."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
         for name in modules:
-            info = zipfile.ZipInfo(f"scenarios/{name}.py", date_time=(2000, 1, 1, 0, 0, 0))
-            z.writestr(info, (HERE / f"{name}.py").read_bytes())
+            info = zipfile.ZipInfo(f"rigidfmu_scenarios/{name}.py", date_time=(2000, 1, 1, 0, 0, 0))
+            z.writestr(info, (PACKAGE / f"{name}.py").read_bytes())
     return buf.getvalue()
 
 
@@ -135,7 +135,7 @@ class RunnerGone(Exception):
 
 
 class Runner:
-    """One runner process (``python -P -m scenarios.sweep_runner``) running the given sources."""
+    """One runner process (``python -P -m rigidfmu_scenarios.studies.sweep_runner``) running the given sources."""
 
     def __init__(self, sources: str, memory: int | None):
         self.sources, self.memory = sources, memory
@@ -144,7 +144,7 @@ class Runner:
         env.setdefault("OPENBLAS_NUM_THREADS", "1")  # one run at a time: no BLAS threads (less address space)
         scratch = tempfile.mkdtemp(prefix="runner-", dir=_cache_dir())
         # -P: the sources come from the zip, not from a scenarios/ folder in the working directory
-        self.proc = subprocess.Popen([sys.executable, "-P", "-m", "scenarios.sweep_runner",
+        self.proc = subprocess.Popen([sys.executable, "-P", "-m", "rigidfmu_scenarios.studies.sweep_runner",
                                       "--memory", str(memory or 0), "--scratch", scratch],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         self.scratch = scratch

@@ -1,8 +1,8 @@
-"""The process a sweep's runs execute in (``python -P -m scenarios.sweep_runner``), one per
+"""The process a sweep's runs execute in (``python -P -m rigidfmu_scenarios.studies.sweep_runner``), one per
 worker thread, long-lived: it loads each FMU once (cached by the FMU's SHA-256) and runs point
 after point on that instance, under an address-space limit (RLIMIT_AS) set before it imports
 anything, so that a run cannot take the machine's memory. The worker side
-(``scenarios.sweep_worker``) enforces the wall-clock limit by killing this process and starting
+(``rigidfmu_scenarios.studies.sweep_worker``) enforces the wall-clock limit by killing this process and starting
 another one; a run that exhausted the memory is reported here and this process then exits, so
 the next run starts in a fresh one.
 
@@ -122,8 +122,8 @@ def main(argv=None) -> int:
     replies = os.dup(1)
     os.dup2(2, 1)
 
-    from scenarios import sweep_instance
-    from scenarios.sweep_reduce import failed_row
+    from rigidfmu_scenarios.studies import sweep_instance
+    from rigidfmu_scenarios.studies.sweep_reduce import failed_row
     sweep_instance.SCRATCH_BASE = args.scratch
     instances: dict[str, sweep_instance._Instance] = {}
 

@@ -1,6 +1,6 @@
 """The engines users would pick instead of our FMUs, on the same scenarios: Basilisk and MuJoCo.
 
-    .venv/bin/python -m scenarios.peer_table      (the table: FMUs through fmpy next to the peers)
+    .venv/bin/python -m rigidfmu_scenarios.measure.peer_table      (the table: FMUs through fmpy next to the peers)
 
 Issue 17: a user who does not take Satellite.fmu takes Basilisk (``bsk`` on PyPI: a spacecraft
 hub with the satellite's mass and J_c about its center of mass, a point-mass Earth, optionally
@@ -441,7 +441,7 @@ def spinner_errors(run: Run, ref: Run, case: SpinnerCase) -> dict:
         E = spinner_energy(run.R[: i + 1], run.omega[: i + 1], p.J_o, mgL)
         out["energy_drift"] = float(np.max(np.abs(E / E[0] - 1.0)))
     if case.closed_form:
-        from scenarios.analysis import refined_extrema
+        from rigidfmu_scenarios.assignment.analysis import refined_extrema
         J = p.J_o
         top = LagrangeTop(J[0, 0], J[2, 2], mgL, case.omega0, case.theta0)
         theta = np.arctan2(np.hypot(run.R[: i + 1, 0, 2], run.R[: i + 1, 1, 2]), run.R[: i + 1, 2, 2])

@@ -1,8 +1,8 @@
 """Hashes of every output column of the built FMUs over a fixed set of runs: the proof that a
 restructuring changed no output bit.
 
-    .venv/bin/python scenarios/output_hashes.py run BUILD_DIR hashes.json   # BUILD_DIR/fmi3/ too
-    .venv/bin/python scenarios/output_hashes.py compare before.json after.json
+    .venv/bin/python scenarios/measure/output_hashes.py run BUILD_DIR hashes.json   # BUILD_DIR/fmi3/ too
+    .venv/bin/python scenarios/measure/output_hashes.py compare before.json after.json
 
 ``run`` drives the FMUs through fmpy's low-level API (FMI 2.0 ``FMU2Slave``, FMI 3.0
 ``FMU3Slave``) the way a master does: parameters before initialisation, inputs set before every

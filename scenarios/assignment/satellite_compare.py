@@ -2,7 +2,7 @@
 
 Answers the assignment's "What is the main difference between the two cases?
 Comment on both rotation and translation" with figures and a table of
-measured values next to the closed forms. Run: ``python scenarios/satellite_compare.py``.
+measured values next to the closed forms. Run: ``python scenarios/assignment/satellite_compare.py``.
 """
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 from fmpy import read_model_description
 
-from scenarios import analysis, plots
+from rigidfmu_scenarios.assignment import analysis, plots
 from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period, semi_major_axis
-from scenarios.harness import mat, require, simulate, vec
+from rigidfmu_scenarios.harness import mat, require, simulate, vec
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def start_value(fmu, name) -> float:

@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 
-from scenarios.sweep_spec import Sweep, grid_sweep, random_sweep
-from scenarios.sweep_instance import _Instance
-from scenarios.sweep_worker import Limits, make_payload, run_point, worker_stats
+from rigidfmu_scenarios.studies.sweep_spec import Sweep, grid_sweep, random_sweep
+from rigidfmu_scenarios.studies.sweep_instance import _Instance
+from rigidfmu_scenarios.studies.sweep_worker import Limits, make_payload, run_point, worker_stats
 
 SPINNER_REDUCTIONS = ("nutation", "initial(omega_sleep)", "final(theta)", "drift(E)")
 SATELLITE_REDUCTIONS = ("period(omega[1])", "drift(E)", "drift(T_rot)", "final(omega[1])")
@@ -62,7 +62,7 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
     Cluster start-up and the first FMU instantiations are excluded (a warm-up first)."""
     from distributed import Client
 
-    from scenarios.sweep import local_cluster, run_sweep
+    from rigidfmu_scenarios.studies.sweep import local_cluster, run_sweep
     n_om = max(1, int(round(math.sqrt(n_runs))))
     omegas = np.linspace(2.0, 40.0, n_om)
     thetas = np.linspace(0.2, 1.2, math.ceil(n_runs / n_om))
@@ -138,7 +138,7 @@ def measure_runner_overhead(fmu, n_runs: int = 200, repeats: int = 5, stop_time:
             times[name].append((time.perf_counter() - t0) / n_runs)
     med = {k: float(np.median(v)) for k, v in times.items()}
     # the pipes and pickles alone: a request the runner answers without work (the FMU is loaded)
-    from scenarios.sweep_worker import _payload_files, _runner
+    from rigidfmu_scenarios.studies.sweep_worker import _payload_files, _runner
     payload = make_payload(fmu)
     fmu_path, sources = _payload_files(payload)
     r = _runner(sources, Limits())

@@ -11,13 +11,15 @@ import sys
 import time
 from pathlib import Path
 
-from scenarios import harness, report, satellite_compare, spinner_study
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.assignment import report, satellite_compare, spinner_study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def animate_all(sat, sp, out_dir: Path, frames: int, show: bool, progress) -> dict:
-    from scenarios import animate  # matplotlib animation machinery: only loaded when animations are wanted
+    # matplotlib animation machinery: only loaded when animations are wanted
+    from rigidfmu_scenarios.assignment import animate
 
     n = 1 + len(sp["runs"])
     progress(f"animation [1/{n}]: satellite, {frames} frames ...")

@@ -1,7 +1,7 @@
 """Our FMUs and the detumble system in libcosim, the Open Simulation Platform's master.
 
-    .venv/bin/python scenarios/libcosim_run.py ssp build/Detumble.ssp [--stop 60] [--out det.csv]
-    .venv/bin/python scenarios/libcosim_run.py fmu build/Satellite.fmu --stop 20 --step 0.1 \\
+    .venv/bin/python scenarios/coupling/libcosim_run.py ssp build/Detumble.ssp [--stop 60] [--out det.csv]
+    .venv/bin/python scenarios/coupling/libcosim_run.py fmu build/Satellite.fmu --stop 20 --step 0.1 \\
         --start m0=0.1 [--out sat.csv]
 
 libcosim (C++, OSP; driven through libcosimpy's ctypes binding, a test

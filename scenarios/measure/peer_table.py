@@ -1,6 +1,6 @@
 """The FMUs through fmpy next to Basilisk and MuJoCo, and the per-step cost of co-simulation.
 
-    .venv/bin/python -m scenarios.peer_table [--quick] [--only peers cosim] [--out results/peers.json]
+    .venv/bin/python -m rigidfmu_scenarios.measure.peer_table [--quick] [--only peers cosim] [--out results/peers.json]
 
 (``python3 dev.py bench`` runs both tables too, next to the other targets.) Two tables, measured
 side by side in one run (the machine is shared: ratios, not single figures):
@@ -38,11 +38,12 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract
 
-from scenarios import harness, peers
-from scenarios.benchmark import real_outputs as real_outputs_of
-from scenarios.harness import instantiate, mat, simulate, vec
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.measure import peers
+from rigidfmu_scenarios.measure.benchmark import real_outputs as real_outputs_of
+from rigidfmu_scenarios.harness import instantiate, mat, simulate, vec
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 # the peers' steps, coarse to fine (each divides the output interval)
 BASILISK_DTS = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)

@@ -1,5 +1,5 @@
 """A parameter sweep's definition: the FMU, the points (a grid or a seeded random sample) and
-what every run shares. Plain data: it is pickled to the workers (scenarios.sweep_worker)."""
+what every run shares. Plain data: it is pickled to the workers (rigidfmu_scenarios.studies.sweep_worker)."""
 from __future__ import annotations
 
 import itertools
@@ -10,7 +10,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from scenarios.sweep_reduce import parse_reduction, recorded_variables, reduction_columns
+from rigidfmu_scenarios.studies.sweep_reduce import parse_reduction, recorded_variables, reduction_columns
 
 
 

@@ -3,7 +3,7 @@
 Answers "simulate it for different angular velocities ... What do you observe?"
 with theta(t), psi(t), the disk center's path and a table of measured nutation
 and precession next to the Lagrange-top closed form. Run:
-``python scenarios/spinner_study.py --spins 3.14159 6.28319``.
+``python scenarios/assignment/spinner_study.py --spins 3.14159 6.28319``.
 """
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios import analysis, plots
+from rigidfmu_scenarios.assignment import analysis, plots
 from rigidfmu.core.theory import LagrangeTop
-from scenarios.harness import mat, require, simulate, vec
-from scenarios.satellite_compare import start_value
+from rigidfmu_scenarios.harness import mat, require, simulate, vec
+from rigidfmu_scenarios.assignment.satellite_compare import start_value
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_SPINS = (math.pi, 2 * math.pi, 4 * math.pi, 6 * math.pi)
 
 

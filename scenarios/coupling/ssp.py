@@ -1,14 +1,14 @@
 """The detumble loop as an SSP 1.0 system package: ``build/Detumble.ssp``.
 
-    .venv/bin/python scenarios/ssp.py [--fmus build] [--out build/Detumble.ssp]
-    .venv/bin/python scenarios/ssp.py --check build/Detumble.ssp
+    .venv/bin/python scenarios/coupling/ssp.py [--fmus build] [--out build/Detumble.ssp]
+    .venv/bin/python scenarios/coupling/ssp.py --check build/Detumble.ssp
 
 The build (``fmu_src/fmu_build.py``, i.e. ``python3 dev.py build``) writes the
 package next to the FMUs it built. An SSP (System Structure and
 Parameterization, Modelica Association, 1.0 of 2019-03-05) is a zip with
 ``SystemStructure.ssd`` at its root and the FMUs under ``resources/``; tools
 that load it (libcosim, fmpy, OMSimulator ...) build the same co-simulation
-that ``scenarios/cosim.py`` drives by hand:
+that ``scenarios/coupling/cosim.py`` drives by hand:
 
     satellite: Satellite.fmu with m0 = 0.1 kg (cosim.SATELLITE_START)
     detumbler: Detumbler.fmu with its gains K, tau_max and omega_ref bound explicitly
@@ -42,9 +42,9 @@ from pathlib import Path
 from fmpy import read_model_description
 from fmu_build import _zip_date  # one timestamp rule for every archive we write
 
-from scenarios import cosim  # the loop: its parameters, connections, step and stop time
+from rigidfmu_scenarios.coupling import cosim  # the loop: its parameters, connections, step and stop time
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -123,7 +123,7 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
                       {"version": "1.0", "name": SYSTEM,
                        "description": "Satellite.fmu (m0 = 0.1 kg) detumbled by Detumbler.fmu: "
                                       "tau = -K (omega - omega_ref), |tau| <= tau_max",
-                       "generationTool": "rigidfmu scenarios/ssp.py"})
+                       "generationTool": "rigidfmu scenarios/coupling/ssp.py"})
     system = ET.SubElement(root, _q("ssd", "System"), {"name": SYSTEM})
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     for comp, fmu in COMPONENTS.items():

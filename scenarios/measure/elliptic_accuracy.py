@@ -1,6 +1,6 @@
 """Accuracy of the hand-written elliptic functions (fmu_src/rigidfmu/core/elliptic.py) over their domain.
 
-    .venv/bin/python scenarios/elliptic_accuracy.py [--samples N] [--seed S]
+    .venv/bin/python scenarios/measure/elliptic_accuracy.py [--samples N] [--seed S]
 
 prints, per function and region of the arguments, the largest error of ours and of
 scipy.special against mpmath at 40 digits. Errors are relative, in units of the double

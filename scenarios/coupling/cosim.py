@@ -1,6 +1,6 @@
 """Detumbling co-simulation: Satellite.fmu (m0 = 0.1 kg) coupled with the Detumbler.fmu controller.
 
-    .venv/bin/python scenarios/cosim.py [OUT_DIR] [--fmus BUILD_DIR] [--step 0.1] [--stop 200]
+    .venv/bin/python scenarios/coupling/cosim.py [OUT_DIR] [--fmus BUILD_DIR] [--step 0.1] [--stop 200]
 
 The master below drives two fmpy ``FMU2Slave`` instances with a fixed
 communication step h. Connections:
@@ -48,10 +48,10 @@ import numpy as np
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
-from scenarios import harness
-from scenarios.harness import Slave
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.harness import Slave
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 SATELLITE_START = {"m0": 0.1}       # the assignment's case 2; omega0 = deg2rad(60, 80, 100) by default
 STEP = 0.1                          # communication step, s
@@ -303,7 +303,7 @@ def build_container_fmu(satellite_fmu, detumbler_fmu, filename, step: float = ST
         fmiVersion="2.0", modelName="DetumbleContainer",
         instantiationToken="{" + str(uuid.uuid4()) + "}",
         description="Satellite.fmu + Detumbler.fmu in an fmpy container FMU",
-        generationTool="rigidfmu scenarios/cosim.py (fmpy.container_fmu)",
+        generationTool="rigidfmu scenarios/coupling/cosim.py (fmpy.container_fmu)",
         variableNamingConvention="structured",
         coSimulation=CoSimulation(modelIdentifier="container_fmu", fixedInternalStepSize=step,
                                   canHandleVariableCommunicationStepSize=True),

@@ -1,6 +1,6 @@
 """The cost of the propagators per communication step, in isolation (plain Python, no FMU).
 
-    .venv/bin/python -m scenarios.propagator_cost [--quick] [--out results/propagator_cost.json]
+    .venv/bin/python -m rigidfmu_scenarios.measure.propagator_cost [--quick] [--out results/propagator_cost.json]
 
 For each case and communication step dt (1 ms, 10 ms, 0.1 s): the core object is advanced
 step by step as an FMU's doStep would, with the input changed at every step where the case
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios import peers
+from rigidfmu_scenarios.measure import peers
 from rigidfmu.core.lagrange_flow import flow_from_state
 from rigidfmu.core.orbit_step import KeplerDense, TaylorOrbit
 from rigidfmu.core.satellite import SatelliteDynamics, SatelliteParams, mass_properties
@@ -32,7 +32,7 @@ from rigidfmu.core.so3 import rot_to_quat
 from rigidfmu.core.spinner import SpinnerDynamics, SpinnerParams, euler_zxz_to_rot, initial_body_rate
 from rigidfmu.core.taylor_attitude import TaylorAttitude
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MU, R0, V0, OMEGA0 = peers.MU, peers.R0, peers.V0, peers.OMEGA0
 # a rate-damping gain that keeps the body turning at ~2.6 rad/s for the whole measurement (the
 # Detumbler's 0.005 N.m.s stops the cube in ~1 s, after which any propagator's series is trivial)

@@ -36,17 +36,17 @@ Reductions (the column name is the spec itself):
     nutation      the spinner's theta_min, theta_max, nutation_period, mean_precession_rate from
                   analysis.nutation_summary(t, theta, psi) (periods NaN if fewer than two minima)
 
-Command line (``python scenarios/sweep.py -h``)::
+Command line (``python scenarios/studies/sweep.py -h``)::
 
-    python scenarios/sweep.py run build/Spinner.fmu --grid omega0=0:60:13 --grid theta0=0.2,0.6,1.0 \\
+    python scenarios/studies/sweep.py run build/Spinner.fmu --grid omega0=0:60:13 --grid theta0=0.2,0.6,1.0 \\
         --stop-time 10 --output-interval 0.01 --reduce nutation --reduce 'initial(omega_sleep)' \\
         --out results/spinner_sweep             # -> .csv, .parquet (and .png for a spinner grid)
-    python scenarios/sweep.py run build/Satellite.fmu --random m0=uniform:0:0.3 \\
+    python scenarios/studies/sweep.py run build/Satellite.fmu --random m0=uniform:0:0.3 \\
         --random 'corner[1]=choice:-1,1' --samples 200 --seed 1 --reduce 'period(omega[1])' ...
-    python scenarios/sweep.py studies --fmu-dir build --out results    # both standard studies + plot
-    python scenarios/sweep.py plot --spinner results/spinner_grid.parquet \
+    python scenarios/studies/sweep.py studies --fmu-dir build --out results    # both standard studies + plot
+    python scenarios/studies/sweep.py plot --spinner results/spinner_grid.parquet \
         --satellite results/satellite_sample.parquet --out results/sweep_studies.png
-    python scenarios/sweep.py benchmark build/Spinner.fmu   # 1 vs 2 workers; the runner's overhead
+    python scenarios/studies/sweep.py benchmark build/Spinner.fmu   # 1 vs 2 workers; the runner's overhead
     ... --workers 4                          # LocalCluster size (default 2, one thread each)
     ... --scheduler tcp://host:8786          # an existing cluster instead
     ... --serial                             # no Dask at all (the same runner process)
@@ -68,16 +68,16 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from scenarios.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
+from rigidfmu_scenarios.studies.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
                                     parse_reduction, recorded_variables, reduce_run, reduction_columns)
-from scenarios.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
-from scenarios.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
+from rigidfmu_scenarios.studies.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
+from rigidfmu_scenarios.studies.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
                                      measure_runner_overhead, measure_speedup, satellite_sample,
                                      spinner_grid)
-from scenarios.sweep_worker import (Limits, Payload, deliver, make_payload, run_batch,  # noqa: F401
+from rigidfmu_scenarios.studies.sweep_worker import (Limits, Payload, deliver, make_payload, run_batch,  # noqa: F401
                                     size_text, sources_zip, worker_stats)
 
-HERE = Path(__file__).resolve().parent
+PACKAGE = Path(__file__).resolve().parents[1]   # scenarios/: the package rigidfmu_scenarios
 
 
 
@@ -217,9 +217,10 @@ def local_cluster(n_workers: int = 2, **kw):
         log.setLevel(level)
 
 
-# what a Dask worker imports to run the task (scenarios.sweep_worker.run_batch; the runner
+# what a Dask worker imports to run the task (rigidfmu_scenarios.studies.sweep_worker.run_batch; the runner
 # process it starts gets its own sources with the task)
-WORKER_MODULES = ("__init__", "analysis", "sweep_spec", "sweep_reduce", "sweep_runner", "sweep_worker")
+WORKER_MODULES = ("__init__", "assignment/__init__", "assignment/analysis", "studies/__init__", "studies/sweep_spec",
+                  "studies/sweep_reduce", "studies/sweep_runner", "studies/sweep_worker")
 
 
 def _upload_modules(client) -> None:
@@ -235,18 +236,18 @@ def _upload_modules(client) -> None:
         out = []
         for name in names:
             try:
-                module = "scenarios" if name == "__init__" else f"scenarios.{name}"
+                module = ".".join(["rigidfmu_scenarios", *name.split("/")]).removesuffix(".__init__")
                 with open(importlib.import_module(module).__file__, "rb") as f:
                     out.append(h.sha256(f.read()).hexdigest())
             except Exception:
                 out.append(None)
         return out
 
-    want = [hashlib.sha256((HERE / f"{n}.py").read_bytes()).hexdigest() for n in WORKER_MODULES]
+    want = [hashlib.sha256((PACKAGE / f"{n}.py").read_bytes()).hexdigest() for n in WORKER_MODULES]
     if all(got == want for got in client.run(probe, WORKER_MODULES).values()):
         return
     with tempfile.TemporaryDirectory(prefix="sweep-upload-") as tmp:
-        archive = Path(tmp) / "scenarios.zip"
+        archive = Path(tmp) / "rigidfmu_scenarios.zip"
         archive.write_bytes(sources_zip(WORKER_MODULES))
         client.upload_file(str(archive))  # a worker plugin: workers that join later get it too
 
@@ -369,8 +370,8 @@ def main(argv=None) -> int:
     where(r)
 
     s = sub.add_parser("studies", help="the spinner grid and the satellite sample, tables and plot")
-    s.add_argument("--fmu-dir", type=Path, default=HERE.parent / "build")
-    s.add_argument("--out", type=Path, default=HERE.parent / "results")
+    s.add_argument("--fmu-dir", type=Path, default=PACKAGE.parent / "build")
+    s.add_argument("--out", type=Path, default=PACKAGE.parent / "results")
     s.add_argument("--samples", type=int, default=64)
     where(s)
 
@@ -384,7 +385,7 @@ def main(argv=None) -> int:
     b.add_argument("--runs", type=int, default=32)
 
     args = p.parse_args(argv)
-    from scenarios import sweep_plots
+    from rigidfmu_scenarios.studies import sweep_plots
     if args.cmd == "run":
         grid = _assignments(args.grid, _values)
         dist = _assignments(args.random, _distribution)
@@ -438,6 +439,6 @@ def _first_output(fmu) -> str:
 
 
 if __name__ == "__main__":
-    # run as the module scenarios.sweep, not '__main__': one copy of the module's state
-    from scenarios import sweep as _sweep
+    # run as the module rigidfmu_scenarios.studies.sweep, not '__main__': one copy of the module's state
+    from rigidfmu_scenarios.studies import sweep as _sweep
     sys.exit(_sweep.main())

@@ -50,9 +50,9 @@ import time
 import traceback
 from pathlib import Path
 
-from scenarios import harness
+from rigidfmu_scenarios import harness
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 EPS = 2.0 ** -52
 MU = 6.674e-11 * 5.972e24

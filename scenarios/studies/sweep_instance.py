@@ -17,9 +17,9 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from scenarios import harness
-from scenarios.sweep_reduce import recorded_variables, reduce_run, reduction_columns
-from scenarios.sweep_spec import Spec
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.studies.sweep_reduce import recorded_variables, reduce_run, reduction_columns
+from rigidfmu_scenarios.studies.sweep_spec import Spec
 
 
 _STATS = {"instantiated": 0, "runs": 0, "run_wall_s": 0.0, "run_cpu_s": 0.0}

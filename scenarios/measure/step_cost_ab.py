@@ -2,8 +2,8 @@
 change (a restructuring) made nothing slower, on a shared machine where only figures measured
 in one run compare.
 
-    .venv/bin/python -m scenarios.step_cost_ab BEFORE_DIR AFTER_DIR [--steps 8000] [--repeats 5]
-    .venv/bin/python -m scenarios.step_cost_ab BEFORE_DIR AFTER_DIR --cosim [--dt 1e-3]
+    .venv/bin/python -m rigidfmu_scenarios.measure.step_cost_ab BEFORE_DIR AFTER_DIR [--steps 8000] [--repeats 5]
+    .venv/bin/python -m rigidfmu_scenarios.measure.step_cost_ab BEFORE_DIR AFTER_DIR --cosim [--dt 1e-3]
 
 Each case is doStep + getReal of every output through fmpy (``benchmark.step_cost``), the two
 builds alternating ``--repeats`` times; it prints the medians and their ratio after/before.
@@ -21,8 +21,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from scenarios import peer_table
-from scenarios.benchmark import step_cost
+from rigidfmu_scenarios.measure import peer_table
+from rigidfmu_scenarios.measure.benchmark import step_cost
 
 # (FMU, start values, communication step): the exact flows' dense output at 1 ms, the gravity
 # gradient's collocation, and a top at its own nutation scale
