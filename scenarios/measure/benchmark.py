@@ -22,7 +22,6 @@ import math
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import textwrap
@@ -30,64 +29,29 @@ import time
 from pathlib import Path
 
 import numpy as np
-from fmpy import read_model_description
 
 from rigidfmu.core.integrators import kepler_flow
 from rigidfmu.core.so3 import rotation_angle
 from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period
 from rigidfmu_scenarios import harness
 from rigidfmu_scenarios.harness import Fmu, mat, simulate, vec
+from rigidfmu_scenarios.measure import trivial_fmus
 from rigidfmu_scenarios.measure.references import MU, dop853, satellite_rhs, spinner_energy, spinner_rhs
+from rigidfmu_scenarios.measure.trivial_fmus import real_outputs
 
 ROOT = Path(__file__).resolve().parents[2]
 R0 = 42356e3 * np.array([0.5, 0.5, math.sqrt(0.5)])
 OMEGA0 = np.deg2rad([60.0, 80.0, 100.0])
 
-TRIVIAL = '''
-from pythonfmu import Fmi2Slave, Fmi2Causality, Real
-
-
-class Trivial{n}(Fmi2Slave):
-    """Does nothing but publish {n} Real outputs: the cost floor of a pythonfmu FMU."""
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        for i in range({n}):
-            setattr(self, f"y{{i}}", float(i))
-            self.register_variable(Real(f"y{{i}}", causality=Fmi2Causality.output))
-
-    def do_step(self, current_time, step_size):
-        return True
-'''
 
 
 def build(dest: Path) -> dict:
     """Our FMUs, plus trivial FMUs with as many Real outputs as each (same native layer as ours)."""
     harness.build(dest, quiet=True)
-    output_counts = sorted({len(real_outputs(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
-    script = textwrap.dedent(f"""
-        from pathlib import Path
-        from fmu_build import compile_wrapper, install_into_fmu
-        from pythonfmu.builder import FmuBuilder
-        dest = Path({str(dest)!r})
-        so = compile_wrapper(dest / "native")
-        for n in {list(output_counts)!r}:
-            src = dest / f"trivial{{n}}.py"
-            src.write_text({TRIVIAL!r}.format(n=n))
-            fmu = FmuBuilder.build_FMU(src, dest=dest, needsExecutionTool=False)
-            install_into_fmu(Path(fmu), f"Trivial{{n}}", so)
-    """)
-    subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
     fmus = {name: dest / f"{name}.fmu" for name in ("Satellite", "Spinner")}
-    fmus.update({f"Trivial{n}": dest / f"Trivial{n}.fmu" for n in output_counts})
-    from rigidfmu_scenarios.measure import peer_table     # here: it imports this module
-    fmus.update(peer_table.build_trivial_inputs(dest))
+    fmus.update(trivial_fmus.build_trivial(dest))
+    fmus.update(trivial_fmus.build_trivial_inputs(dest))
     return fmus
-
-
-def real_outputs(fmu):
-    md = read_model_description(str(fmu))
-    return md, [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
 
 
 def step_cost(fmu, n_steps: int, dt: float = 1e-3, start=None) -> float:

@@ -28,10 +28,8 @@ import json
 import math
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
@@ -40,7 +38,8 @@ from fmpy import extract
 
 from rigidfmu_scenarios import harness
 from rigidfmu_scenarios.measure import peers
-from rigidfmu_scenarios.measure.benchmark import real_outputs as real_outputs_of
+from rigidfmu_scenarios.measure.trivial_fmus import build_trivial_inputs
+from rigidfmu_scenarios.measure.trivial_fmus import real_outputs as real_outputs_of
 from rigidfmu_scenarios.harness import instantiate, mat, simulate, vec
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -149,29 +148,6 @@ def table_peers(fmus: dict, repeats: int, quick: bool, satellite_horizon: float 
 
 # --- issue 15: the per-step cost with inputs set every step ------------------------------------
 
-TRIVIAL = '''
-from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
-
-
-class TrivialIn{n}(Fmi2Slave):
-    """Publishes {n} Real outputs and takes 3 Real inputs: the cost floor of a pythonfmu FMU
-    that a controller drives."""
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        for i in range({n}):
-            setattr(self, f"y{{i}}", float(i))
-            self.register_variable(Real(f"y{{i}}", causality=Fmi2Causality.output))
-        for i in range(3):
-            setattr(self, f"u{{i}}", 0.0)
-            self.register_variable(Real(f"u{{i}}", causality=Fmi2Causality.input,
-                                        variability=Fmi2Variability.continuous))
-
-    def do_step(self, current_time, step_size):
-        return True
-'''
-
-
 def build_fmus(dest: Path) -> dict:
     """Our FMUs from the current sources, and trivial FMUs with 3 inputs and as many Real outputs."""
     harness.build(dest, quiet=True)
@@ -191,25 +167,6 @@ def prebuilt_fmus(source: Path, dest: Path) -> dict:
         fmus[name] = Path(shutil.copy(fmu, dest / fmu.name))
     fmus.update(build_trivial_inputs(dest))
     return fmus
-
-
-def build_trivial_inputs(dest: Path) -> dict:
-    """TrivialIn<n>.fmu in dest for each output count n of the Satellite and Spinner FMUs there."""
-    counts = sorted({len(real_outputs_of(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
-    script = textwrap.dedent(f"""
-        from pathlib import Path
-        from fmu_build import compile_wrapper, install_into_fmu
-        from pythonfmu.builder import FmuBuilder
-        dest = Path({str(dest)!r})
-        so = compile_wrapper(dest / "native")
-        for n in {counts!r}:
-            src = dest / f"trivialin{{n}}.py"
-            src.write_text({TRIVIAL!r}.format(n=n))
-            fmu = FmuBuilder.build_FMU(src, dest=dest, needsExecutionTool=False)
-            install_into_fmu(Path(fmu), f"TrivialIn{{n}}", so)
-    """)
-    subprocess.run([sys.executable, "-c", script], check=True, stdout=subprocess.DEVNULL)
-    return {f"TrivialIn{n}": dest / f"TrivialIn{n}.fmu" for n in counts}
 
 
 # (label, FMU, start values, feedback(outputs by name) -> {input: value} or None)

@@ -62,7 +62,7 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
     Cluster start-up and the first FMU instantiations are excluded (a warm-up first)."""
     from distributed import Client
 
-    from rigidfmu_scenarios.studies.sweep import local_cluster, run_sweep
+    from rigidfmu_scenarios.studies.sweep_run import local_cluster, run_sweep
     n_om = max(1, int(round(math.sqrt(n_runs))))
     omegas = np.linspace(2.0, 40.0, n_om)
     thetas = np.linspace(0.2, 1.2, math.ceil(n_runs / n_om))
