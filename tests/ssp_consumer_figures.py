@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from libcosim_cases import columns  # tests/, the script's own folder
-from scenarios import cosim, ecos_run, harness, libcosim_run, ssp, ssp_container
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.coupling import cosim, ecos_run, libcosim_run, ssp, ssp_container
 
 STEP, STOP = 0.1, 60.0
 

@@ -4,7 +4,7 @@ ecos (NTNU's Ecos-platform, through ecospy) runs Satellite and Spinner alone and
 gives fmpy's outputs at the same communication points: its clock accumulates the
 step (it calls fmi2DoStep(t_k, h) with t_(k+1) = t_k + h), so fmpy is stepped
 the same way here, and the two agree bit for bit. ecos goes on after an FMU
-refuses (it tells only at its debug level): scenarios/ecos_run.py turns that
+refuses (it tells only at its debug level): scenarios/coupling/ecos_run.py turns that
 into a failure naming the refusal. The SSP package in ecos: tests/test_ssp_consumers.py.
 """
 from __future__ import annotations
@@ -16,7 +16,8 @@ import pytest
 from fmpy import read_model_description
 
 from libcosim_cases import columns, fmpy_stepped
-from scenarios import ecos_run, harness
+from rigidfmu_scenarios import harness
+from rigidfmu_scenarios.coupling import ecos_run
 from system_packages import require_debian
 
 STEP = 0.1

@@ -10,7 +10,7 @@ whose principal axes make the same loop converge far faster.
 - ecos applies a set only when its name is passed to init (ssp.PARAMETER_SET, one name for all);
 - fmpy's simulate_ssp applies only its parameter_set argument (ssp.fmpy_parameter_set);
 - fmu-manipulation-toolbox's fmucontainer reads no parameter binding: the container FMU that
-  scenarios/ssp_container.py builds carries them as its start values; run in fmpy and in the C host.
+  scenarios/coupling/ssp_container.py builds carries them as its start values; run in fmpy and in the C host.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from libcosim_cases import assert_matches_jacobi, columns
-from scenarios import cosim, ecos_run, libcosim_run, ssp_container
+from rigidfmu_scenarios.coupling import cosim, ecos_run, libcosim_run, ssp_container
 from system_packages import require_debian
 
 STEP = 0.1
@@ -155,7 +155,7 @@ def container_outputs() -> list[str]:
 def test_fmucontainer_itself_drops_the_bindings(package, tmp_path, plain_cube):
     """`fmucontainer -container Detumble.ssp:0.1`, as a user runs it: the container works, with
     m0 = 0 (fmu-manipulation-toolbox 2.0 reads no ParameterBinding)."""
-    from scenarios import harness
+    from rigidfmu_scenarios import harness
     copy = tmp_path / "Detumble.ssp"
     copy.write_bytes(Path(package).read_bytes())
     res = harness.simulate(fmucontainer(copy), STOP, STEP, outputs=container_outputs())
@@ -174,7 +174,7 @@ def test_container_carries_the_bindings(container, package):
 
 
 def test_container_in_fmpy_equals_cosim_jacobi(container, jacobi, plain_cube):
-    from scenarios import harness
+    from rigidfmu_scenarios import harness
     res = harness.simulate(container, STOP, STEP, outputs=container_outputs())
     assert_equals_jacobi(res, jacobi)                                # measured: bit for bit
     assert_corner_mass_applied(omega_norm(res), jacobi, plain_cube)

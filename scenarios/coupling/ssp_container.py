@@ -1,6 +1,6 @@
 """The SSP package as one FMU: fmu-manipulation-toolbox's container, with the package's parameters.
 
-    .venv/bin/python scenarios/ssp_container.py build/Detumble.ssp [--out build/DetumbleContainer.fmu]
+    .venv/bin/python scenarios/coupling/ssp_container.py build/Detumble.ssp [--out build/DetumbleContainer.fmu]
 
 fmu-manipulation-toolbox (a test dependency) turns a system of FMUs into one
 FMI 2.0 co-simulation FMU, a "container" (its own C binary that loads the
@@ -34,7 +34,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from scenarios import ssp
+from rigidfmu_scenarios.coupling import ssp
 
 STEP = ssp.cosim.STEP
 

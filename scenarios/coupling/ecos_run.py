@@ -1,7 +1,7 @@
 """Our FMUs and the detumble system in ecos, a third co-simulation master.
 
-    .venv/bin/python scenarios/ecos_run.py ssp build/Detumble.ssp [--stop 60] [--out det.csv]
-    .venv/bin/python scenarios/ecos_run.py fmu build/Satellite.fmu --stop 20 --step 0.1 \\
+    .venv/bin/python scenarios/coupling/ecos_run.py ssp build/Detumble.ssp [--stop 60] [--out det.csv]
+    .venv/bin/python scenarios/coupling/ecos_run.py fmu build/Satellite.fmu --stop 20 --step 0.1 \\
         --start m0=0.1 [--out sat.csv]
 
 ecos (C++, NTNU's Ecos-platform; driven through ecospy, its ctypes binding, a
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios import child_run
+from rigidfmu_scenarios.coupling import child_run
 
 CHILD_TIMEOUT = 300.0      # s: a bound for one child run (ours take about a second)
 DETUMBLE_OUTPUTS = {"satellite": ["omega[1]", "omega[2]", "omega[3]", "T_rot"],
@@ -134,7 +134,7 @@ def simulate_ssp(ssp, stop_time: float | None = None, step: float | None = None,
     none); step and stop time default to the package's (its OSP base step, DefaultExperiment)."""
     from ecospy import EcosSimulation
 
-    from scenarios import libcosim_run, ssp as ssp_module
+    from rigidfmu_scenarios.coupling import libcosim_run, ssp as ssp_module
     experiment = libcosim_run._ssd_experiment(ssp)
     step = step if step is not None else experiment["step"]
     stop_time = stop_time if stop_time is not None else experiment["stop"]
