@@ -1,14 +1,14 @@
 """The detumble loop as an SSP 1.0 system package: ``build/Detumble.ssp``.
 
-    .venv/bin/python scenarios/ssp.py [--fmus build] [--out build/Detumble.ssp]
-    .venv/bin/python scenarios/ssp.py --check build/Detumble.ssp
+    .venv/bin/python scenarios/coupling/ssp.py [--fmus build] [--out build/Detumble.ssp]
+    .venv/bin/python scenarios/coupling/ssp.py --check build/Detumble.ssp
 
 The build (``fmu_src/fmu_build.py``, i.e. ``python3 dev.py build``) writes the
 package next to the FMUs it built. An SSP (System Structure and
 Parameterization, Modelica Association, 1.0 of 2019-03-05) is a zip with
 ``SystemStructure.ssd`` at its root and the FMUs under ``resources/``; tools
-that load it (libcosim, fmpy, OMSimulator ...) build the same co-simulation
-that ``scenarios/cosim.py`` drives by hand:
+that load it (libcosim, ecos, fmpy, fmu-manipulation-toolbox ...) build the same
+co-simulation that ``scenarios/coupling/cosim.py`` drives by hand:
 
     satellite: Satellite.fmu with m0 = 0.1 kg (cosim.SATELLITE_START)
     detumbler: Detumbler.fmu with its gains K, tau_max and omega_ref bound explicitly
@@ -18,16 +18,20 @@ that ``scenarios/cosim.py`` drives by hand:
     com.opensimulationplatform) its fixed-step algorithm at cosim.STEP s
 
 Connector names, kinds and types are taken from the FMUs' model descriptions,
-the parameters are component-level inline parameter sets (local names, as the
-standard's ParameterBindings section prescribes for a binding on a component;
-the values are in the FMUs' own units: no ssc:Unit is referenced, so no tool
-converts them). Rules of the standard the XML schema cannot express are
-checked by :func:`check_ssp`.
+the parameters are component-level inline parameter sets, all named
+PARAMETER_SET (local names, as the standard's ParameterBindings section
+prescribes for a binding on a component; the values are in the FMUs' own units:
+no ssc:Unit is referenced, so no tool converts them): the one form that libcosim
+and ecos both apply and no consumer refuses (docs/ssp.md: which forms each
+reads). Rules of the standard the XML schema cannot express are checked by
+:func:`check_ssp`.
 
 fmpy 0.3.32's ``fmpy.ssp.simulation.simulate_ssp`` reads these bindings but
 never applies them (it applies only its ``parameter_set`` argument, with
 hierarchical names ``satellite.m0``); :func:`fmpy_parameter_set` turns the
-package's own bindings into that argument.
+package's own bindings into that argument. ecos applies them when given the
+set's name; fmu-manipulation-toolbox's container reads none of them
+(scenarios/coupling/ssp_container.py builds one that carries them).
 """
 from __future__ import annotations
 
@@ -42,9 +46,9 @@ from pathlib import Path
 from fmpy import read_model_description
 from fmu_build import _zip_date  # one timestamp rule for every archive we write
 
-from scenarios import cosim  # the loop: its parameters, connections, step and stop time
+from rigidfmu_scenarios.coupling import cosim  # the loop: its parameters, connections, step and stop time
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -63,6 +67,10 @@ CONNECTIONS = ([("satellite", w, "detumbler", w) for w in cosim.OMEGA] +
                [("detumbler", t, "satellite", te) for t, te in zip(cosim.TAU, cosim.TAU_EXT)])
 # outputs exposed as connectors beyond the connected ones, so every tool records them
 EXTRA_OUTPUTS = {"satellite": ["T_rot"], "detumbler": ["saturated"]}
+# One name for every component's parameter set: a consumer that applies a set only by name (ecos:
+# init(parameter_set=...), its CLI's --parameterSet) applies the whole system's with that one name;
+# libcosim applies each component's first set without being asked.
+PARAMETER_SET = "Detumble"
 # the controller's parameters bound explicitly (their values: the FMU's own start values)
 CONTROLLER_PARAMETERS = ["K", "tau_max", "omega_ref[1]", "omega_ref[2]", "omega_ref[3]"]
 
@@ -123,7 +131,7 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
                       {"version": "1.0", "name": SYSTEM,
                        "description": "Satellite.fmu (m0 = 0.1 kg) detumbled by Detumbler.fmu: "
                                       "tau = -K (omega - omega_ref), |tau| <= tau_max",
-                       "generationTool": "rigidfmu scenarios/ssp.py"})
+                       "generationTool": "rigidfmu scenarios/coupling/ssp.py"})
     system = ET.SubElement(root, _q("ssd", "System"), {"name": SYSTEM})
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     for comp, fmu in COMPONENTS.items():
@@ -138,7 +146,7 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
         binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
         pvalues = ET.SubElement(binding, _q("ssd", "ParameterValues"))
         pset = ET.SubElement(pvalues, _q("ssv", "ParameterSet"),
-                             {"version": "1.0", "name": f"{comp}_parameters"})
+                             {"version": "1.0", "name": PARAMETER_SET})
         params = ET.SubElement(pset, _q("ssv", "Parameters"))
         variables = {v.name: v for v in mds[comp].modelVariables}
         for name, value in values[comp].items():
@@ -218,9 +226,10 @@ def check_ssp(path) -> list[str]:
     .ssp files), the SSD and its inline parameter sets against the standard's XML schemas
     (fmpy ships them), and what the schemas cannot say: components are FMI 2.0 co-simulation
     FMUs inside the package, connector names, kinds and types match the FMUs' variables,
-    connections go from an output to an input of the same type, each input is fed once,
-    bound parameters exist, may be set and have values of their type, names are unique,
-    start time < stop time."""
+    connections go from an output to an input of the same type (or through the system's own
+    connectors: its inputs and parameters inward, its outputs outward), each input is fed once,
+    the components' bound parameters exist, may be set and have values of their type, names are
+    unique, start time < stop time. Bindings on the system itself are schema-checked only."""
     from lxml import etree
 
     problems: list[str] = []
@@ -259,7 +268,7 @@ def check_ssp(path) -> list[str]:
     system = root.find("ssd:System", NS)
     if system is None:
         return problems + ["no ssd:System"]
-    connectors: dict[str, dict[str, tuple[str, str]]] = {}     # element -> name -> (kind, type)
+    connectors: dict[str | None, dict] = {}      # element (None: the system) -> name -> (kind, type)
     seen = set()
     for el in system.iterfind("ssd:Elements/*", NS):
         name = el.get("name") or ""
@@ -270,17 +279,23 @@ def check_ssp(path) -> list[str]:
             problems.append(f"{name}: only components are expected here, found {el.tag}")
             continue
         problems += _check_component(el, name, files, connectors)
+    # the system's own connectors: a connection names one by leaving out its element
+    connectors[None] = {c.get("name"): (c.get("kind"), _connector_type(c))
+                        for c in system.iterfind("ssd:Connectors/ssd:Connector", NS)}
     fed = set()
     for c in system.iterfind("ssd:Connections/ssd:Connection", NS):
         a, ac, b, bc = (c.get(k) for k in ("startElement", "startConnector", "endElement",
                                            "endConnector"))
         start, end = connectors.get(a, {}).get(ac), connectors.get(b, {}).get(bc)
-        label = f"connection {a}.{ac} -> {b}.{bc}"
+        label = f"connection {a or SYSTEM_SIDE}.{ac} -> {b or SYSTEM_SIDE}.{bc}"
         if start is None or end is None:
             problems.append(f"{label}: a connector is not declared on its element")
             continue
-        if start[0] != "output" or end[0] != "input":
-            problems.append(f"{label}: goes from a {start[0]} to a {end[0]} (output -> input)")
+        if not _flows(a is None, start[0], b is None, end[0]):
+            problems.append(f"{label}: goes from a {start[0]} to a {end[0]}" +
+                            (" (output -> input)" if a is not None and b is not None else
+                             " (the system's input or parameter into the system, or an output"
+                             " out of it)"))
         if start[1] != end[1]:
             problems.append(f"{label}: types {start[1]} and {end[1]} differ")
         if (b, bc) in fed:
@@ -292,6 +307,25 @@ def check_ssp(path) -> list[str]:
         if not t0 < t1:
             problems.append(f"DefaultExperiment: startTime {t0} is not < stopTime {t1}")
     return problems
+
+
+SYSTEM_SIDE = "(system)"     # how a message names the system's own connector
+
+
+def _connector_type(c) -> str | None:
+    return next((child.tag.split("}")[1] for child in c
+                 if child.tag.startswith(f"{{{NS['ssc']}}}")), None)
+
+
+def _flows(from_system: bool, start_kind: str, to_system: bool, end_kind: str) -> bool:
+    """Whether a connection may go from a connector of kind start_kind to one of end_kind: between
+    elements from an output to an input; from the system's own input (or parameter) inward, to an
+    element's input (or parameter) or the system's output; from an element's output outward, to
+    the system's output."""
+    if from_system:
+        inward = {"input": ("input",), "parameter": ("input", "parameter")}.get(start_kind, ())
+        return (end_kind == "output") if to_system else end_kind in inward
+    return start_kind == "output" and end_kind in (("output",) if to_system else ("input",))
 
 
 def _check_component(el, name, files, connectors) -> list[str]:
@@ -310,8 +344,7 @@ def _check_component(el, name, files, connectors) -> list[str]:
     own = connectors.setdefault(name, {})
     for c in el.iterfind("ssd:Connectors/ssd:Connector", NS):
         cname, kind = c.get("name"), c.get("kind")
-        typ = next((child.tag.split("}")[1] for child in c
-                    if child.tag.startswith(f"{{{NS['ssc']}}}")), None)
+        typ = _connector_type(c)
         v = variables.get(cname)
         if v is None:
             problems.append(f"{name}.{cname}: no such variable in {source}")

@@ -1,7 +1,7 @@
 """Our FMUs and the detumble system in libcosim, the Open Simulation Platform's master.
 
-    .venv/bin/python scenarios/libcosim_run.py ssp build/Detumble.ssp [--stop 60] [--out det.csv]
-    .venv/bin/python scenarios/libcosim_run.py fmu build/Satellite.fmu --stop 20 --step 0.1 \\
+    .venv/bin/python scenarios/coupling/libcosim_run.py ssp build/Detumble.ssp [--stop 60] [--out det.csv]
+    .venv/bin/python scenarios/coupling/libcosim_run.py fmu build/Satellite.fmu --stop 20 --step 0.1 \\
         --start m0=0.1 [--out sat.csv]
 
 libcosim (C++, OSP; driven through libcosimpy's ctypes binding, a test
@@ -54,16 +54,13 @@ sequence fmpy gives libcosim's results bit for bit (tests/test_libcosim.py).
 """
 from __future__ import annotations
 
-import argparse
-import json
-import signal
-import subprocess
 import sys
-import tempfile
 from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
 from pathlib import Path
 
 import numpy as np
+
+from rigidfmu_scenarios.coupling import child_run
 
 NS_PER_S = 1_000_000_000
 CHILD_TIMEOUT = 300.0      # s: a bound for one child run (ours take about a second)
@@ -283,90 +280,26 @@ def in_child(kind: str, timeout: float = CHILD_TIMEOUT, **kwargs) -> np.ndarray:
 def in_children(jobs: list[tuple[str, dict]], timeout: float = CHILD_TIMEOUT) -> list[np.ndarray]:
     """Several runs ``(kind, kwargs)`` one after the other in one child process (one start-up
     instead of one per run); any failure fails them all, as in :func:`in_child`."""
-    spec = json.dumps([{"kind": kind, "kwargs": {k: str(v) if isinstance(v, Path) else v
-                                                  for k, v in kwargs.items()}}
-                       for kind, kwargs in jobs])
-    what = "libcosim " + ", ".join(kind for kind, _ in jobs) + " run" + "s" * (len(jobs) > 1)
-    with tempfile.TemporaryDirectory(prefix="libcosim_") as tmp:
-        out = Path(tmp) / "results.npz"
-        try:
-            proc = subprocess.run([sys.executable, __file__, "--child", spec, str(out)],
-                                  capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired as exc:
-            raise LibcosimError(f"{what} did not end within {timeout:g} s; its log:\n"
-                                f"{_tail(exc.stderr)}") from None
-        if proc.returncode != 0:
-            raise LibcosimError(f"{what} {_how(proc.returncode)}; its log:\n{_tail(proc.stderr)}")
-        with np.load(out) as results:
-            return [results[str(i)] for i in range(len(jobs))]
-
-
-def _how(returncode: int) -> str:
-    if returncode < 0:
-        try:
-            name = signal.Signals(-returncode).name
-        except ValueError:
-            name = f"signal {-returncode}"
-        return f"was killed by {name} (exit {128 - returncode} in a shell)"
-    return f"exited with status {returncode}"
-
-
-def _tail(text, lines: int = 40) -> str:
-    if isinstance(text, bytes):
-        text = text.decode("utf-8", "replace")
-    return "\n".join((text or "").splitlines()[-lines:])
+    return child_run.in_children(__file__, jobs, timeout, LibcosimError, "libcosim")
 
 
 def _child(spec: str, out: str) -> int:
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     log_output_level(CosimLogLevel.INFO)
-    results = {}
-    for i, job in enumerate(json.loads(spec)):
-        try:
-            results[str(i)] = RUNS[job["kind"]](**job["kwargs"])
-        except (LibcosimError, KeyError, TypeError, ValueError) as exc:
-            print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
-            return 1
-    np.savez(out, **results)
-    return 0
-
-
-def _start_values(pairs) -> dict:
-    out = {}
-    for pair in pairs or []:
-        name, sep, value = pair.partition("=")
-        if not sep:
-            raise SystemExit(f"--start {pair!r}: expected NAME=VALUE")
-        out[name] = float(value)
-    return out
+    return child_run.child_main(RUNS, (LibcosimError, KeyError, TypeError, ValueError), spec, out)
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--child"]:
         return _child(*argv[1:3])
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("kind", choices=["fmu", "ssp"], help="an FMU alone or an SSP system")
-    parser.add_argument("path", type=Path)
-    parser.add_argument("--stop", type=float, default=None, help="stop time, s "
-                        "(default: the SSP's DefaultExperiment; 10 s for an FMU)")
-    parser.add_argument("--step", type=float, default=None, help="communication step, s "
-                        "(default: the SSP's OSP annotation; 0.1 s for an FMU)")
-    parser.add_argument("--start", nargs="*", metavar="NAME=VALUE", help="FMU start values")
-    parser.add_argument("--out", type=Path, default=None, help="write the result as CSV")
-    args = parser.parse_args(argv)
+    args = child_run.master_parser(__doc__.splitlines()[0]).parse_args(argv)
     if args.kind == "fmu":
         res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
-                       start=_start_values(args.start))
+                       start=child_run.start_values(args.start))
     else:
         res = in_child("ssp", ssp=args.path, stop_time=args.stop, step=args.step)
-    if args.out:
-        from fmpy.util import write_csv
-        write_csv(str(args.out), res)
-    last = {n: float(res[n][-1]) for n in res.dtype.names}
-    print(f"libcosim: {len(res) - 1} steps to t = {last.pop('time'):g} s; last values: "
-          + ", ".join(f"{k} = {v:.6g}" for k, v in last.items())
-          + (f" -> {args.out}" if args.out else ""))
+    child_run.report("libcosim", res, args.out)
     return 0
 
 
