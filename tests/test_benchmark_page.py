@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from scenarios import benchmark_page
+from rigidfmu_scenarios.measure import benchmark_page
 
 ROOT = Path(__file__).resolve().parents[1]
 

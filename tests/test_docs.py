@@ -13,7 +13,8 @@ parse as shell (``bash -n``). Then, per simple command:
 - ``.venv/bin/X …`` (or ``*/bin/X``, or a bare project console script): X is a console script of
   pyproject.toml or a program installed in .venv, and its parser accepts the arguments;
 - every file a command names exists, or is something the project's commands produce (an FMU or
-  SSP package under build/, anything under results/), or is an output the command writes;
+  SSP package the build writes under build/, or one the page says an earlier command writes there,
+  anything under results/), or is an output the command writes;
   placeholders (``path/to/…``, ``<…>``, ``~``, ``$VAR``, ``BEFORE_DIR``) are not files;
 - other programs (``export``, ``git``, ``fmusim`` …), and programs whose command line is not
   argparse's (they could not be stopped before the job), are only parsed as shell.
@@ -216,7 +217,8 @@ def path_problems(args: list[str], products: set[str]) -> list[str]:
     return problems
 
 
-def targets_of(words: list[str], scripts: dict[str, str], dev: dict[str, dict]) -> tuple[list[dict], list[str]]:
+def targets_of(words: list[str], scripts: dict[str, str], dev: dict[str, dict],
+               products: set[str]) -> tuple[list[dict], list[str]]:
     """What to parse for one simple command, and the problems found without parsing."""
     program, args = words[0], words[1:]
     name = program.rsplit("/", 1)[-1]
@@ -227,7 +229,7 @@ def targets_of(words: list[str], scripts: dict[str, str], dev: dict[str, dict]) 
             target = dev[args[1]]
             rest = args[2:]
             if target["name"] == "pytest" or args[1] == "test":
-                return [], path_problems([a for a in rest if a != "--quick"], build_products())
+                return [], path_problems([a for a in rest if a != "--quick"], products)
             if target["kind"] == "module" and not _uses_argparse(target["name"]):
                 return [], []
             return [dict(target, argv=rest)], []
@@ -282,16 +284,21 @@ def _module_exists(module: str) -> bool:
 
 
 def _code_problems(code: str) -> list[str]:
+    """Python code must compile, and its imports must work as a user runs it from the project's
+    folder (a module that moved fails here)."""
     try:
         tree = ast.parse(code)
     except SyntaxError as exc:
         return [f"python code does not compile: {exc}"]
-    problems = []
-    for node in ast.walk(tree):
-        names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                 else [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
-        problems += [f"no module {n}" for n in names if not _module_exists(n)]
-    return problems
+    imports = [ast.unparse(node) for node in ast.walk(tree)
+               if isinstance(node, ast.Import) or (isinstance(node, ast.ImportFrom) and not node.level)]
+    if not imports:
+        return []
+    done = subprocess.run([sys.executable, "-c", "\n".join(imports)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    if done.returncode != 0:
+        return [f"its imports fail: {(done.stderr.strip().splitlines() or ['?'])[-1]}"]
+    return []
 
 
 def parse_verdicts(targets: list[dict]) -> list[str | None]:
@@ -309,15 +316,18 @@ def check(shown: list[Shown]) -> dict[Shown, list[str]]:
     problems: dict[Shown, list[str]] = {s: [] for s in shown}
     pending: list[tuple[Shown, dict]] = []
     for s in shown:
+        # a file under build/ that the page says an earlier command writes counts as a product
+        before = "\n".join(s.doc.read_text().splitlines()[:s.line - 1]) if s.doc.is_file() else ""
+        written = {Path(m).name for m in re.findall(r"\bbuild/[\w./-]+\.(?:fmu|ssp)\b", before)}
         syntax = subprocess.run(["bash", "-n", "-c", s.text], capture_output=True, text=True)
         if syntax.returncode != 0:
             problems[s].append(f"not a valid shell command: {syntax.stderr.strip()}")
             continue
         for words in simple_commands(s.text):
-            targets, found = targets_of(words, scripts, dev)
+            targets, found = targets_of(words, scripts, dev, products | written)
             problems[s] += found
             for target in targets:
-                problems[s] += path_problems(target["argv"], products)
+                problems[s] += path_problems(target["argv"], products | written)
                 pending.append((s, target))
     for (s, target), verdict in zip(pending, parse_verdicts([t for _, t in pending])):
         if verdict:

@@ -1,7 +1,7 @@
 """docs/benchmark.md, written from the benchmark's own JSON (never pasted by hand).
 
     python3 dev.py bench                                  (writes results/benchmark.json)
-    .venv/bin/python -m scenarios.benchmark_page results/benchmark.json
+    .venv/bin/python -m rigidfmu_scenarios.measure.benchmark_page results/benchmark.json
 
 The page states the run it comes from (date, machine, Python, mode, the command) and one table
 per target the JSON holds. The JSON is copied next to the page (docs/benchmark.json), so that a
@@ -16,11 +16,11 @@ import shutil
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_JSON = ROOT / "results" / "benchmark.json"
 DEFAULT_PAGE = ROOT / "docs" / "benchmark.md"
 # the name this module runs under with python -m (the page says how it was written)
-MODULE = __spec__.name if __spec__ is not None else "scenarios.benchmark_page"
+MODULE = __spec__.name if __spec__ is not None else "rigidfmu_scenarios.measure.benchmark_page"
 
 INTRO = """\
 # Benchmark
