@@ -53,12 +53,17 @@ extern char **environ;
  * version; binding the original one (libdl is linked too) keeps the library
  * loadable with older glibc (Ubuntu 20.04: 2.31, RHEL 8: 2.28). For the same
  * reason files are checked without stat() (a GLIBC_2.33 symbol). */
-#if defined(__x86_64__) && defined(__GLIBC__)
-__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
-__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
-__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
-__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
-__asm__(".symver dlclose,dlclose@GLIBC_2.2.5");
+#if defined(__GLIBC__) && (defined(__x86_64__) || defined(__aarch64__))
+#if defined(__x86_64__)
+#define PE_GLIBC_BASE "GLIBC_2.2.5" /* the first glibc of each CPU */
+#else
+#define PE_GLIBC_BASE "GLIBC_2.17"
+#endif
+__asm__(".symver dlopen,dlopen@" PE_GLIBC_BASE);
+__asm__(".symver dlsym,dlsym@" PE_GLIBC_BASE);
+__asm__(".symver dladdr,dladdr@" PE_GLIBC_BASE);
+__asm__(".symver dlerror,dlerror@" PE_GLIBC_BASE);
+__asm__(".symver dlclose,dlclose@" PE_GLIBC_BASE);
 #endif
 
 PyApi py;
@@ -111,11 +116,15 @@ static void append(char *buf, size_t cap, const char *fmt, ...)
     va_end(ap);
 }
 
-/* Exists and is no directory. */
+/* Exists and is no directory. Checked with open() alone: qemu-user maps the
+ * paths a program opens into its -L root, not those it passes to access(). */
 static int is_file(const char *path)
 {
-    if (!path || !*path || access(path, F_OK) != 0) return 0;
-    int fd = open(path, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (!path || !*path) return 0;
+    int fd = open(path, O_PATH | O_CLOEXEC);
+    if (fd < 0) return 0;
+    close(fd);
+    fd = open(path, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
     if (fd >= 0) close(fd);
     return fd < 0 && errno == ENOTDIR;
 }
@@ -147,6 +156,7 @@ typedef struct {
     char version[48];
     char implementation[32];
     char abiflags[16];
+    char machine[32]; /* os.uname().machine: the CPU it runs on */
     char executable[PE_PATH];
     char libpython[PE_PATH];
     char libpython_missing[PE_PATH]; /* a shared build whose library is not installed */
@@ -169,6 +179,7 @@ static void facts_line(Facts *f, const char *line)
     } else if (KEY("version")) pe_format(f->version, sizeof f->version, "%s", v);
     else if (KEY("implementation")) pe_format(f->implementation, sizeof f->implementation, "%s", v);
     else if (KEY("abiflags")) pe_format(f->abiflags, sizeof f->abiflags, "%s", v);
+    else if (KEY("machine")) pe_format(f->machine, sizeof f->machine, "%s", v);
     else if (KEY("executable")) pe_format(f->executable, sizeof f->executable, "%s", v);
     else if (KEY("libpython")) pe_format(f->libpython, sizeof f->libpython, "%s", v);
     else if (KEY("libpython_missing"))
@@ -198,6 +209,17 @@ static void facts_parse(Facts *f, char *text)
     }
 }
 
+/* The CPU this binary is built for, as os.uname().machine names it: a Python
+ * of another one (the record of an FMU built on x86_64, read on aarch64)
+ * cannot be loaded. */
+#if defined(__x86_64__)
+#define PE_MACHINE "x86_64"
+#elif defined(__aarch64__)
+#define PE_MACHINE "aarch64"
+#else
+#define PE_MACHINE ""
+#endif
+
 /* Why f cannot be used (into why), or 0 if it can. */
 static int facts_unusable(const Facts *f, char *why, size_t cap)
 {
@@ -205,6 +227,9 @@ static int facts_unusable(const Facts *f, char *why, size_t cap)
     char ver[48];
     if (!f->complete) {
         pe_format(why, cap, "it did not run%s%s", f->other[0] ? ": " : "", f->other);
+    } else if (PE_MACHINE[0] && f->machine[0] && strcmp(f->machine, PE_MACHINE) != 0) {
+        pe_format(why, cap, "it is a Python for %s and this FMU binary is for %s", f->machine,
+                  PE_MACHINE);
     } else if (strcmp(f->implementation, "cpython") != 0) {
         pe_format(why, cap, "it is %s %s, not CPython", f->implementation, f->version);
     } else if (!parse_version(f->version, &major, &minor, ver, sizeof ver) || !supported(major, minor)) {

@@ -2,7 +2,7 @@
 
 ``python pyprobe.py MODULE...`` prints ``key=value`` lines, ``end=1`` last:
 
-    version=3.11.7            implementation=cpython     abiflags=
+    version=3.11.7            implementation=cpython     abiflags=      machine=x86_64
     executable=/p/.venv/bin/python      (the program name the embedded interpreter gets:
                                          from it CPython finds its prefix and the venv)
     prefix=/p/.venv           base_prefix=/usr
@@ -27,6 +27,7 @@ def facts(modules):
     out = [("version", "%d.%d.%d" % tuple(sys.version_info[:3])),
            ("implementation", getattr(getattr(sys, "implementation", None), "name", "")),
            ("abiflags", getattr(sys, "abiflags", "")),
+           ("machine", os.uname()[4] if hasattr(os, "uname") else ""),
            ("executable", sys.executable),
            ("prefix", sys.prefix),
            ("base_prefix", getattr(sys, "base_prefix", sys.prefix))]
