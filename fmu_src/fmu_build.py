@@ -23,7 +23,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "native"))
-from build_native import RECORD_NAME, compile_wrapper, install_into_fmu, python_record  # noqa: E402
+from build_native import (  # noqa: E402
+    CROSS_COMPILERS, RECORD_NAME, compile_wrapper, cross_compiler_missing, install_into_fmu,
+    python_record,
+)
 
 PACKAGE = HERE / "rigidfmu"
 DEFAULT_DEST = HERE.parent / "build"
@@ -255,10 +258,13 @@ slave_class = "{name}"
 
 
 def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Preset | None = None,
-               wrapper: Path | None = None, record: bytes | None = None) -> Path:
+               wrapper: Path | None = None, record: bytes | None = None,
+               cross: dict[str, Path] | None = None) -> Path:
     """Build the FMI 3.0 ``dest/<name>.fmu`` with pythonfmu3 and our FMI 3.0 native layer and
     return its path; ``preset``: build that preset of an FMI 3.0 model (named ``preset.name``)
-    instead; ``wrapper``, ``record``: as for :func:`build_fmu` (the compiled FMI 3.0 layer)."""
+    instead; ``wrapper``, ``record``: as for :func:`build_fmu` (the compiled FMI 3.0 layer);
+    ``cross``: {platform: compiled layer} of other CPUs (:func:`cross_wrappers`), each put
+    into binaries/<platform>/."""
     from pythonfmu3.builder import FmuBuilder as Fmu3Builder
 
     base = name if preset is None else preset.base
@@ -286,8 +292,29 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Prese
         # our own FMI 3.0 layer replaces pythonfmu3's x86_64-linux binary
         install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native", fmi=3),
                          {RECORD_NAME: record} if record is not None else None, fmi=3)
+        for platform, so in sorted((cross or {}).items()):
+            install_into_fmu(fmu, name, so, fmi=3, platform=platform)
         normalize_archive(fmu)
     return fmu
+
+
+def cross_wrappers(dest: Path, platforms: str = "auto", note=print) -> dict[str, Path]:
+    """{platform: FMI 3.0 layer compiled for that CPU into dest} for the FMI 3.0 FMUs' other
+    binaries/ folders. platforms: "auto" (every CPU of CROSS_COMPILERS whose cross compiler is
+    installed; for each missing one ``note`` says once that the FMUs go without it), "none", or
+    a comma-separated list of platform tuples (a missing cross compiler is then an error)."""
+    if platforms == "none":
+        return {}
+    wanted = list(CROSS_COMPILERS) if platforms == "auto" else \
+        [p.strip() for p in platforms.split(",") if p.strip() and p.strip() != "x86_64-linux"]
+    out = {}
+    for platform in wanted:
+        why = cross_compiler_missing(platform) if platform in CROSS_COMPILERS else None
+        if why and platforms == "auto":
+            note(f"note: the FMI 3.0 FMUs are built without binaries/{platform}/: {why}")
+            continue
+        out[platform] = compile_wrapper(Path(dest) / platform, fmi=3, platform=platform)
+    return out
 
 
 README = HERE.parent / "README.md"
@@ -313,15 +340,17 @@ def readme_with_tables(text: str) -> str:
 
 
 def build_all(dest: Path = DEFAULT_DEST, names=None, record_python: bool = True,
-              fmi3: bool = False) -> list[Path]:
+              fmi3: bool = False, platforms: str = "auto") -> list[Path]:
     """Build the FMUs (``fmi3``: the FMI 3.0 variants, into dest/fmi3/); record_python: store
     this interpreter in them (the zero-set-up Python of C hosts on this machine; its paths are
-    the only machine-specific bytes of the FMUs)."""
+    the only machine-specific bytes of the FMUs); platforms: the FMI 3.0 FMUs' other CPUs
+    (:func:`cross_wrappers`)."""
     record = python_record(sys.executable, tuple(requirement_names())) if record_python else None
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:
         wrapper = compile_wrapper(Path(tmp), fmi=3 if fmi3 else 2)
         if fmi3:
-            return [build_fmi3(name, dest / FMI3_SUBDIR, wrapper=wrapper, record=record)
+            cross = cross_wrappers(Path(tmp), platforms, note=lambda text: print(text, file=sys.stderr))
+            return [build_fmi3(name, dest / FMI3_SUBDIR, wrapper=wrapper, record=record, cross=cross)
                     for name in (names or MODELS_FMI3)]
         return [build_fmu(name, dest, wrapper, record) for name in (names or MODELS)]
 
@@ -343,13 +372,24 @@ def main(argv=None) -> int:
     parser.add_argument("--fmi3", action="store_true",
                         help=f"build the FMI 3.0 variants ({', '.join(MODELS_FMI3)}) into "
                              f"<dest>/{FMI3_SUBDIR}/ instead")
+    parser.add_argument("--platforms", default="auto", metavar="LIST",
+                        help="the FMI 3.0 FMUs' CPUs besides x86_64-linux: a comma-separated list "
+                             f"of {', '.join(CROSS_COMPILERS)} (its cross compiler must be "
+                             "installed), 'none', or 'auto' (default: each one whose cross "
+                             "compiler is installed; the build notes the others)")
     args = parser.parse_args(argv)
+    unknown = {p.strip() for p in args.platforms.split(",")} - {"auto", "none", "x86_64-linux",
+                                                                  *CROSS_COMPILERS}
+    if unknown:
+        parser.error(f"--platforms: unknown {', '.join(sorted(unknown))}: there are "
+                     f"x86_64-linux, {', '.join(CROSS_COMPILERS)}, auto, none")
     if args.fmi3:
         missing = [m for m in args.models if m not in MODELS_FMI3]
         if missing:
             parser.error(f"no FMI 3.0 variant of {', '.join(missing)}: there are "
                          f"{', '.join(MODELS_FMI3)}")
-        for fmu in build_all(args.dest, args.models or None, not args.no_python_record, fmi3=True):
+        for fmu in build_all(args.dest, args.models or None, not args.no_python_record, fmi3=True,
+                             platforms=args.platforms):
             print(f"built {fmu}")
         return 0
     if args.readme:

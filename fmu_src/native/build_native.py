@@ -25,6 +25,10 @@ HERE = Path(__file__).resolve().parent
 SHARED = [HERE / "pyembed.c", HERE / "pymodel.c"]
 API = {2: HERE / "rigidfmu_fmi2.c", 3: HERE / "rigidfmu_fmi3.c"}     # FMI version -> API file
 PLATFORM = {2: "linux64", 3: "x86_64-linux"}                          # binaries/<platform>/
+# Other CPUs of FMI 3.0 (its platform tuple -> the cross compiler that builds for it, Debian's
+# gcc-<triplet> package). FMI 2.0 names no folder for them: an ARM user of an FMI 2.0 FMU builds
+# the binary from the FMU's sources (docs/aarch64.md).
+CROSS_COMPILERS = {"aarch64-linux": "aarch64-linux-gnu-gcc"}
 ABI_CHECK = HERE / "pyembed_abi_check.c"
 PROBE = HERE / "pyprobe.py"
 RECORD_NAME = "rigidfmu_python.txt"  # PE_RECORD_FILE in pyembed.h
@@ -50,13 +54,32 @@ def _fmi_include_dir() -> Path:
     return inc
 
 
-def _compiler() -> str:
+def _compiler(platform: str | None = None) -> str:
+    """The C compiler for binaries/<platform>/ (None: this machine's, $CC or gcc)."""
+    if platform is not None:
+        if platform not in CROSS_COMPILERS:
+            raise ValueError(f"no cross compiler known for {platform!r}: there are "
+                             f"{sorted(CROSS_COMPILERS)}")
+        cc = CROSS_COMPILERS[platform]
+        if shutil.which(cc) is None:
+            raise RuntimeError(f"cross compiler '{cc}' not found: install Debian's "
+                               f"gcc-{cc.removesuffix('-gcc')} to build binaries/{platform}/")
+        return cc
     cc = os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:
         raise RuntimeError(
             f"C compiler '{cc}' not found: install gcc (or set CC) to build the native FMU wrapper"
         )
     return cc
+
+
+def cross_compiler_missing(platform: str) -> str | None:
+    """None if binaries/<platform>/ can be built here, else why not (for the build's note)."""
+    try:
+        _compiler(platform)
+    except RuntimeError as exc:
+        return str(exc)
+    return None
 
 
 def _c_string(text: str) -> str:
@@ -95,7 +118,8 @@ def abi_check(python_include: Path | str) -> None:
                            + " ".join(cmd) + "\n" + proc.stderr)
 
 
-def compile_wrapper(dest: Path, defines: dict[str, str] | None = None, fmi: int = 2) -> Path:
+def compile_wrapper(dest: Path, defines: dict[str, str] | None = None, fmi: int = 2,
+                    platform: str | None = None) -> Path:
     """Compile the FMI ``fmi`` (2 or 3) layer and return the path of the shared library.
 
     dest is either the .so file to write or a directory (the library is then
@@ -103,13 +127,17 @@ def compile_wrapper(dest: Path, defines: dict[str, str] | None = None, fmi: int 
     linked: the symbol table is filled at run time (pyembed.c). If this Python
     has its headers, the table is first checked against them (abi_check).
     defines: extra -D macros (tests build variants, e.g. PE_PROBE_SECONDS).
+    platform: another CPU's FMI 3.0 platform tuple (a key of CROSS_COMPILERS), built with its
+    cross compiler and the same flags; None: this machine's.
     """
     dest = Path(dest)
     if fmi not in API:
         raise ValueError(f"no native layer for FMI version {fmi!r}: there are {sorted(API)}")
+    if platform is not None and fmi != 3:
+        raise ValueError(f"FMI {fmi} has no platform folder for {platform}: only FMI 3.0 has")
     out = dest if dest.suffix == ".so" else dest / f"rigidfmu_fmi{fmi}.so"
     out.parent.mkdir(parents=True, exist_ok=True)
-    cc = _compiler()
+    cc = _compiler(platform)
     py_inc = sysconfig.get_paths()["include"]
     if (Path(py_inc) / "Python.h").is_file():
         abi_check(py_inc)
@@ -168,10 +196,11 @@ def parse_record(text: str) -> dict:
 
 
 def install_into_fmu(fmu_path: Path, model_identifier: str, so_path: Path,
-                     resources: dict[str, bytes] | None = None, fmi: int = 2) -> None:
+                     resources: dict[str, bytes] | None = None, fmi: int = 2,
+                     platform: str | None = None) -> None:
     """Make binaries/<platform>/<model_identifier>.so of the FMU our library (linux64 for FMI
-    2.0, x86_64-linux for FMI 3.0: ``fmi``), and add (or replace) the given resources/<name>
-    members (e.g. the Python record).
+    2.0, x86_64-linux for FMI 3.0: ``fmi``; or the given FMI 3.0 ``platform``), and add (or
+    replace) the given resources/<name> members (e.g. the Python record).
 
     Every other member keeps its content, metadata and position. The binary
     keeps the slot (and timestamp) of the one it replaces; if there was none it
@@ -180,7 +209,7 @@ def install_into_fmu(fmu_path: Path, model_identifier: str, so_path: Path,
     replaces it.
     """
     fmu_path = Path(fmu_path)
-    member = f"binaries/{PLATFORM[fmi]}/{model_identifier}.so"
+    member = f"binaries/{platform or PLATFORM[fmi]}/{model_identifier}.so"
     so_bytes = Path(so_path).read_bytes()
     extra = {f"resources/{name}": data for name, data in (resources or {}).items()}
 
