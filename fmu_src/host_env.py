@@ -152,10 +152,11 @@ def fmi_headers() -> Path:
     return inc
 
 
-def compile_c_host(dest: Path, fmi: int = 2) -> Path:
+def compile_c_host(dest: Path, fmi: int = 2, cc: str | None = None) -> Path:
     """Compile the C host of FMI version ``fmi`` (tests/c_host/fmu_run.c, or fmu_run3.c for
-    FMI 3.0) into dest (a folder); returns the program."""
-    cc = os.environ.get("CC", "gcc")
+    FMI 3.0) into dest (a folder) with ``cc`` (default $CC or gcc; a cross compiler builds the
+    host of another CPU); returns the program."""
+    cc = cc or os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:
         raise HostEnvError(f"C compiler '{cc}' not found")
     source = C_HOST if fmi == 2 else C_HOST.with_name("fmu_run3.c")

@@ -20,6 +20,8 @@ reads them. Kinds:
   together   two instances side by side (one step each in turn), the second with "start2"
   cycles     "n" times: load, instantiate, 3 steps, free, unload; the distinct final rows
              and whether the library stayed mapped
+  refuse     a run whose start values the FMU must refuse: "refused" is [the FMI function,
+             its status] (None if nothing was refused), "log" the messages
 """
 from __future__ import annotations
 
@@ -27,7 +29,8 @@ import json
 import shutil
 import sys
 
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import extract, platform_tuple, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 
 
@@ -105,10 +108,19 @@ def run(job):
                 rows.add(tuple(trace[-1]))
                 inst.terminate()
                 inst.freeInstance()          # fmpy unloads the library here
-            so = "%s/binaries/x86_64-linux/%s.so" % (m.dir, m.md.coSimulation.modelIdentifier)
+            so = "%s/binaries/%s/%s.so" % (m.dir, platform_tuple, m.md.coSimulation.modelIdentifier)
             with open("/proc/self/maps") as maps:
                 out["still_mapped"] = so in maps.read()
             out["distinct"] = sorted(map(list, rows))
+        elif job["kind"] == "refuse":
+            inst = m.new()
+            out["refused"] = None
+            try:
+                m.initialize(inst, job, start)
+                m.steps(inst, job, 0, steps, [])
+            except FMICallException as exc:
+                out["refused"] = [exc.function, exc.status]
+            inst.freeInstance()
         elif job["kind"] == "together":
             a, b = m.new("a"), m.new("b")
             m.initialize(a, job, start)
@@ -168,4 +180,4 @@ if __name__ == "__main__":
 
     results = [run(job) for job in json.loads(sys.argv[1])]
     print(json.dumps({"python": "%d.%d.%d" % sys.version_info[:3], "numpy": numpy.__version__,
-                      "results": results}))
+                      "platform": platform_tuple, "results": results}))

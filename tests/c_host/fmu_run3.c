@@ -2,7 +2,8 @@
  * fmu_run3 -- a plain FMI 3.0 Co-Simulation master in C for extracted FMUs.
  *
  * The FMI 3.0 counterpart of fmu_run.c: it stands for any C host that knows
- * nothing about Python. It dlopen()s binaries/x86_64-linux/<modelIdentifier>.so,
+ * nothing about Python. It dlopen()s binaries/<platform>/<modelIdentifier>.so
+ * (x86_64-linux or aarch64-linux: the CPU it is compiled for),
  * resolves the FMI 3.0 functions with dlsym() and drives the FMU through the
  * standard call sequence (instantiate, enter initialization mode with the
  * experiment, set, exit, doStep..., terminate, free, dlclose). Used by
@@ -59,6 +60,15 @@
 
 #define HOST_NAME "fmu_run3"
 #include "host_common.h"
+
+/* FMI 3.0's platform tuple of the CPU this host runs on */
+#if defined(__aarch64__)
+#define PLATFORM "aarch64-linux"
+#elif defined(__x86_64__)
+#define PLATFORM "x86_64-linux"
+#else
+#error "fmu_run3: no FMI 3.0 platform tuple for this CPU"
+#endif
 
 #define MAX_FMUS 8
 #define MAX_VARS 256
@@ -148,7 +158,7 @@ static void describe(Fmu *f)
     free(xml);
     char abs[4096];
     if (!realpath(f->dir, abs)) DIE(64, "%s: %s", f->dir, strerror(errno));
-    snprintf(f->so, sizeof f->so, "%s/binaries/x86_64-linux/%s.so", abs, f->id);
+    snprintf(f->so, sizeof f->so, "%s/binaries/" PLATFORM "/%s.so", abs, f->id);
     /* FMI 3.0: an absolute path with a trailing separator, not a URI */
     snprintf(f->resources, sizeof f->resources, "%s/resources/", abs);
 }
