@@ -131,6 +131,37 @@ def launchers(tree: Path, dest: Path) -> Path:
     return dest
 
 
-if __name__ == "__main__":           # make the tree ahead of a test run, print where it is
+def step_cost(fmu: Path, steps: int = 1000, h: float = 0.1) -> dict[str, float]:
+    """CPU seconds per communication step (fmi3DoStep and one fmi3GetFloat64 of the outputs,
+    through fmpy: tests/fmi3_run.py; the default experiment's tolerance) of an FMI 3.0 FMU on
+    this machine's Python and on the arm64 one under qemu (for scale: CPU time, so other load
+    on the machine does not count)."""
+    import json
+
+    from fmi3_host import FMI3_RUN, host_env, run_process
+    from fmpy import read_model_description
+
+    tol = float(read_model_description(fmu).defaultExperiment.tolerance)
+    job = [{"kind": "run", "fmu": str(fmu), "start": {}, "steps": steps, "h": h, "tol": tol}]
+    arm64 = tree()
+    hosts = {"x86_64": ([sys.executable], host_env.host_process_env({})),
+             "aarch64 under qemu": (python_command(arm64), {"PATH": "/usr/bin:/bin",
+                                                            "PYTHONPATH": str(fmpy_dir())})}
+    out = {}
+    for label, (cmd, env) in hosts.items():
+        proc = run_process([*cmd, FMI3_RUN, json.dumps(job)], env=env)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{label}: {proc.stderr[-2000:]}")
+        out[label] = json.loads(proc.stdout.strip().splitlines()[-1])["results"][0]["cpu_seconds"] / steps
+    return out
+
+
+if __name__ == "__main__":
+    # python tests/arm64_tree.py [FMI 3.0 FMU ...]: make the tree ahead of a test run and print
+    # where it is; with FMUs, the cost of a communication step on both CPUs
     print(tree())
+    for arg in sys.argv[1:]:
+        cost = step_cost(Path(arg))
+        print(f"{Path(arg).name}: " + ", ".join(f"{k} {v * 1e3:.2f} ms" for k, v in cost.items())
+              + f" per step (x{cost['aarch64 under qemu'] / cost['x86_64']:.1f})")
     sys.exit(0)

@@ -11,7 +11,7 @@ A job: {"kind": ..., "fmu": path, "start": {name: value}, "steps": N, "h": H, "t
 at the start and after every step, read with one fmi3GetFloat64, as tests/c_host/fmu_run3.c
 reads them. Kinds:
   run        one instance: instantiate, fmi3EnterInitializationMode(tol, 0, N H), set, exit,
-             N steps
+             N steps ("cpu_seconds": the process's CPU time of the steps)
   simulate   fmpy.simulate_fmu on the same grid (rows of the recorded outputs)
   state      a run that saves its FMU state after K = N // 2 steps (serialised), continues, and
              then replays the steps after K twice: restored in the same instance, and
@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+import time
 
 from fmpy import extract, platform_tuple, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
@@ -137,7 +138,9 @@ def run(job):
             m.initialize(inst, job, start)
             rows = out["rows"] = [m.row(inst, 0.0)]
             half = steps // 2
+            cpu = time.process_time()
             m.steps(inst, job, 0, half if job["kind"] == "state" else steps, rows)
+            out["cpu_seconds"] = time.process_time() - cpu
             if job["kind"] == "state":
                 state = inst.getFMUState()
                 blob = inst.serializeFMUState(state)
