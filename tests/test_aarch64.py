@@ -182,9 +182,9 @@ def test_aarch64_binary_is_ours_with_the_same_hardening(fmi3_dir, tmp_path):
 
 def test_arm64_c_host_runs_the_fmus_with_no_set_up(both, fmi3_dir, arm64_tree_dir, tmp_path):
     """fmu_run3.c cross-built for arm64, under qemu with nothing of Python in its environment:
-    the FMU passes over the record of the x86_64 Python that built it, finds the arm64 python3
-    on PATH, and gives fmpy's arm64 outputs bit for bit; its FMU state replays bit for bit; a
-    bad parameter is refused with fmpy's status and message.
+    the FMU passes over the record of the x86_64 Python that built it (saying why), finds the
+    arm64 python3 on PATH, and gives fmpy's arm64 outputs bit for bit; its FMU state replays
+    bit for bit; a bad parameter is refused with fmpy's status and message.
 
     qemu-user starts a child program natively, so the arm64 python3 on PATH is a launcher that
     runs it under qemu (binfmt_misc's job on a machine that has it; tests/arm64_tree.py)."""
@@ -211,6 +211,15 @@ def test_arm64_c_host_runs_the_fmus_with_no_set_up(both, fmi3_dir, arm64_tree_di
     assert "refused Satellite fmi3ExitInitializationMode status=3" in proc.stdout
     message = [m for s, m in arm["results"][4]["log"]][-1]
     assert f"[3 logStatusError] {message}" in proc.stderr
+    # without the launcher only x86_64 Pythons are there (the record's, and this machine's
+    # python3, which qemu starts natively): the refusal names each and why it was passed over
+    alone = run_process([*arm64_tree.qemu_command(arm64_tree_dir, exe), *sat.args({}, 1, H)],
+                        env={"PATH": "/usr/bin:/bin"}, timeout=600)
+    assert alone.returncode == 1 and "no usable Python" in alone.stderr
+    other_cpu = "it is a Python for x86_64 and this FMU binary is for aarch64"
+    assert re.search(r"python3 on PATH \(/usr/bin/python3\): " + other_cpu, alone.stderr)
+    if (sat.dir / "resources" / build_native.RECORD_NAME).is_file():
+        assert re.search(r"the Python that built this FMU \([^)]*\): " + other_cpu, alone.stderr)
 
 
 def test_without_the_cross_compiler_the_build_says_so_once(monkeypatch, tmp_path):
