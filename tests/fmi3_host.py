@@ -3,6 +3,7 @@ and in the C host tests/c_host/fmu_run3.c; used by test_fmi3_native.py and test_
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -13,7 +14,11 @@ sys.path.insert(0, str(ROOT / "fmu_src"))
 import host_env  # noqa: E402
 
 FMI3_RUN = Path(__file__).resolve().parent / "fmi3_run.py"
-ISOLATED = {"PATH": "/usr/bin:/bin"}   # a C host's environment: nothing of Python
+# A C host's environment: nothing of Python. The machine's own BLAS settings stay (OPENBLAS_CORETYPE
+# and the like, set on CPUs where older OpenBLAS builds fail): they choose numpy's kernels, and a host
+# without them would compute in other kernels, to other last bits, than the fmpy run it is compared with.
+MACHINE_BLAS = {k: v for k, v in os.environ.items() if k.startswith("OPENBLAS_")}
+ISOLATED = {"PATH": "/usr/bin:/bin", **MACHINE_BLAS}
 
 
 def run_process(args, env=None, timeout=300):

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 import pythons
+from fmi3_host import MACHINE_BLAS
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
@@ -39,7 +40,7 @@ MORE = [("Satellite", "Satellite gravity gradient", {"m0": 0.1, "gravity_gradien
         ("Detumbler", "Detumbler", {"omega[1]": 0.2, "omega[2]": -0.05, "K": 0.01})]
 STEPS, H = 100, 0.1           # the comparison run: 10 s at 0.1 s
 CYCLES, CYCLE_H = 100, 0.001  # load/unload cycles: 3 steps of 1 ms each
-ISOLATED = {"PATH": "/usr/bin:/bin"}  # a C host's environment: no PYTHON*, no LD_PRELOAD
+ISOLATED = {"PATH": "/usr/bin:/bin", **MACHINE_BLAS}  # a C host's environment: no PYTHON*, no LD_PRELOAD
 
 # Runs in the venv of each Python: the comparison run through simulate_fmu, then CYCLES x
 # (load the library, instantiate, 3 steps, read the outputs, free, unload); prints JSON.
