@@ -49,6 +49,8 @@ Command line (``python scenarios/sweep.py -h``)::
     python scenarios/sweep.py benchmark build/Spinner.fmu   # 1 vs 2 workers; the runner's overhead
     ... --workers 4                          # LocalCluster size (default 2, one thread each)
     ... --scheduler tcp://host:8786          # an existing cluster instead
+    ... --cluster slurm --queue P --job-cores 4 --job-memory 8GiB --walltime 2:00:00 --jobs 3
+                                             # workers as SLURM jobs (sweep_slurm, dask-jobqueue)
     ... --serial                             # no Dask at all (the same runner process)
     ... --run-timeout 60 --run-memory 2GiB   # per-run limits (defaults 300 s, 4 GiB; 0: none)
 """
@@ -68,6 +70,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from scenarios import sweep_slurm
 from scenarios.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
                                     parse_reduction, recorded_variables, reduce_run, reduction_columns)
 from scenarios.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
@@ -306,6 +309,17 @@ def _where(args) -> dict:
                 run_timeout=args.run_timeout, run_memory=args.run_memory)
 
 
+@contextlib.contextmanager
+def _client(args):
+    """The client of the cluster --cluster names; None: run_sweep's own (--scheduler, --serial
+    or a LocalCluster of --workers)."""
+    if args.cluster != "slurm":
+        yield None
+        return
+    with sweep_slurm.slurm_client(args) as client:   # lowers args.run_memory to fit in a job
+        yield client
+
+
 def _seconds(text: str) -> float | None:
     """'60' -> 60.0; '0' or 'none' -> None (no limit)."""
     if text.strip().lower() in ("0", "none"):
@@ -349,6 +363,7 @@ def main(argv=None) -> int:
                             f" (default {size_text(Limits.run_memory)}; 0: none)")
         q.add_argument("--retries", type=int, default=2,
                        help="reruns of a task that raised (2); a worker's death is retried by the scheduler")
+        sweep_slurm.add_arguments(q)
 
     r = sub.add_parser("run", help="one sweep: a grid or a random sample")
     r.add_argument("fmu", type=Path)
@@ -384,6 +399,8 @@ def main(argv=None) -> int:
     b.add_argument("--runs", type=int, default=32)
 
     args = p.parse_args(argv)
+    if args.cmd in ("run", "studies"):
+        sweep_slurm.check_arguments(p, args)
     from scenarios import sweep_plots
     if args.cmd == "run":
         grid = _assignments(args.grid, _values)
@@ -396,7 +413,8 @@ def main(argv=None) -> int:
         sw = (grid_sweep(args.fmu, grid, args.stop_time, args.output_interval, reductions, **kw) if grid
               else random_sweep(args.fmu, dist, args.samples, args.seed, args.stop_time,
                                 args.output_interval, reductions, **kw))
-        df = run_sweep(sw, **_where(args))
+        with _client(args) as client:
+            df = run_sweep(sw, **_where(args), client=client)
         for f in write_table(df, args.out):
             print(f"wrote {f}")
         png = sweep_plots.plot_table(df, args.out.with_suffix(".png"))
@@ -406,12 +424,13 @@ def main(argv=None) -> int:
         return 0
     if args.cmd == "studies":
         tables = {}
-        for name, sw in (("spinner_grid", spinner_grid(args.fmu_dir / "Spinner.fmu")),
-                         ("satellite_sample", satellite_sample(args.fmu_dir / "Satellite.fmu",
-                                                               n=args.samples))):
-            tables[name] = run_sweep(sw, **_where(args))
-            for f in write_table(tables[name], args.out / name):
-                print(f"wrote {f}")
+        with _client(args) as client:
+            for name, sw in (("spinner_grid", spinner_grid(args.fmu_dir / "Spinner.fmu")),
+                             ("satellite_sample", satellite_sample(args.fmu_dir / "Satellite.fmu",
+                                                                   n=args.samples))):
+                tables[name] = run_sweep(sw, **_where(args), client=client)
+                for f in write_table(tables[name], args.out / name):
+                    print(f"wrote {f}")
         png = sweep_plots.plot_studies(tables["spinner_grid"], tables["satellite_sample"],
                                        args.out / "sweep_studies.png")
         print(f"wrote {png}")

@@ -1,0 +1,204 @@
+"""A sweep on a SLURM batch system: its Dask workers as SLURM jobs (dask-jobqueue's
+``SLURMCluster``), the scheduler in the sweep's own process on the node it is started from.
+
+``python scenarios/sweep.py run ... --cluster slurm --queue PARTITION --job-cores 4
+--job-memory 8GiB --walltime 02:00:00 --jobs 3`` submits 3 jobs of 4 cores and 8 GiB each; a job
+runs ``--job-processes`` Dask worker processes (default: dask-jobqueue's choice) with the job's
+cores shared out as their threads, from this process's Python (the same environment). What is
+not given on the command line comes from dask-jobqueue's configuration (``jobqueue.slurm.*``:
+``~/.config/dask/jobqueue.yaml``, the folder ``DASK_CONFIG`` names, or ``--jobqueue-config FILE``).
+
+Limits: each of a job's cores runs one run at a time in a runner process of its own
+(``sweep_worker``), so the address-space limit of a run is at most the job's memory per core;
+a larger ``--run-memory`` (or none) is lowered to that, and said at the start. A job that ends
+early (``scancel``, its walltime, a node failure) takes its workers with it: Dask reruns their
+runs on the other jobs (same row: the tasks are pure) and a new job is submitted in its place,
+so the sweep holds its ``--jobs`` until it ends; ending the sweep cancels them all.
+
+dask-jobqueue is an optional dependency: ``pip install 'rigidfmu[slurm]'``.
+"""
+from __future__ import annotations
+
+import contextlib
+import re
+import sys
+from pathlib import Path
+
+from scenarios.sweep_runner import size_text
+
+INSTALL_HINT = "pip install 'rigidfmu[slurm]'"
+KEEP_JOBS_EVERY_S = 5.0   # how often a job that ended is replaced (after Dask's lost-worker timeout)
+
+# argparse dest -> SLURMCluster keyword
+_OPTIONS = {"queue": "queue", "account": "account", "job_cores": "cores", "job_memory": "memory",
+            "job_processes": "processes", "walltime": "walltime"}
+
+
+def add_arguments(parser) -> None:
+    """The command line's --cluster option and the SLURM jobs' options."""
+    parser.add_argument("--cluster", choices=("local", "slurm"), default="local",
+                        help="local: a LocalCluster of --workers processes (default); slurm: Dask workers"
+                             f" as SLURM jobs (dask-jobqueue: {INSTALL_HINT})")
+    g = parser.add_argument_group("SLURM jobs (--cluster slurm; unset: dask-jobqueue's jobqueue.slurm config)")
+    g.add_argument("--queue", metavar="PARTITION", help="the partition the jobs run in (sbatch -p)")
+    g.add_argument("--account", help="the account the jobs are charged to (sbatch -A)")
+    g.add_argument("--job-cores", type=int, metavar="N", help="cores per job: the Dask worker threads")
+    g.add_argument("--job-memory", metavar="SIZE", help="memory per job, e.g. 8GiB (sbatch --mem)")
+    g.add_argument("--job-processes", type=int, metavar="N",
+                   help="Dask worker processes per job (they share its cores and memory)")
+    g.add_argument("--walltime", metavar="[D-]HH:MM:SS", help="time limit of each job (sbatch -t)")
+    g.add_argument("--jobs", type=int, default=1, metavar="N", help="SLURM jobs the sweep keeps (1)")
+    g.add_argument("--job-directive", action="append", metavar="OPTION",
+                   help="another sbatch option for the jobs, e.g. --job-directive=--constraint=intel; repeatable")
+    g.add_argument("--jobqueue-config", type=Path, metavar="YAML",
+                   help="a dask-jobqueue configuration file (jobqueue: slurm: ...) read before the options")
+
+
+def check_arguments(parser, args) -> None:
+    """Refuse SLURM options without --cluster slurm, and --cluster slurm with another place to run."""
+    given = [f"--{d.replace('_', '-')}" for d in (*_OPTIONS, "job_directive", "jobqueue_config")
+             if getattr(args, d) is not None]
+    if args.jobs != 1:
+        given.append("--jobs")
+    if args.cluster != "slurm":
+        if given:
+            parser.error(f"{', '.join(given)} only with --cluster slurm")
+        return
+    if args.serial or args.scheduler:
+        parser.error(f"--cluster slurm and {'--serial' if args.serial else '--scheduler'} exclude each other")
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    for d in ("job_cores", "job_processes"):
+        if getattr(args, d) is not None and getattr(args, d) < 1:
+            parser.error(f"--{d.replace('_', '-')} must be at least 1, got {getattr(args, d)}")
+
+
+def _import_jobqueue():
+    try:
+        import dask_jobqueue
+    except ImportError as exc:
+        raise SystemExit(f"--cluster slurm needs dask-jobqueue, which is not installed here ({exc});"
+                         f" install the extra: {INSTALL_HINT}") from None
+    return dask_jobqueue
+
+
+def _read_config(path: Path) -> dict:
+    import yaml  # dask's own dependency
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise SystemExit(f"--jobqueue-config {path}: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("jobqueue", {}).get("slurm", {}), dict):
+        raise SystemExit(f"--jobqueue-config {path}: expected a mapping 'jobqueue: slurm: ...'")
+    return data
+
+
+def _dotted(data: dict, prefix: str = "") -> dict:
+    """{"jobqueue": {"slurm": {"cores": 1}}} -> {"jobqueue.slurm.cores": 1}: dask.config.set then
+    changes those keys only, not the whole "jobqueue" tree."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and value:
+            out.update(_dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _cluster_kwargs(args) -> dict:
+    import dask.config
+    kw = {key: getattr(args, d) for d, key in _OPTIONS.items() if getattr(args, d) is not None}
+    if args.job_directive:
+        kw["job_extra_directives"] = [*dask.config.get("jobqueue.slurm.job-extra-directives", []),
+                                      *args.job_directive]
+    scheduler = dict(dask.config.get("jobqueue.slurm.scheduler-options", {}) or {})
+    scheduler.setdefault("dashboard_address", ":0")   # a free port: many users share a login node
+    kw["scheduler_options"] = scheduler
+    kw.setdefault("python", dask.config.get("jobqueue.slurm.python", None) or sys.executable)
+    return kw
+
+
+def _seconds(walltime: str | None) -> float | None:
+    """SLURM's time formats ([D-]HH:MM:SS, MM:SS, MM, D-HH, D-HH:MM) in seconds; None if unknown."""
+    if not walltime:
+        return None
+    m = re.fullmatch(r"(?:(\d+)-)?(\d+)(?::(\d+))?(?::(\d+))?", str(walltime).strip())
+    if not m:
+        return None
+    days, a, b, c = (int(x) if x else None for x in m.groups())
+    if days is not None:   # D-HH[:MM[:SS]]
+        return days * 86400 + a * 3600 + (b or 0) * 60 + (c or 0)
+    if c is not None:      # HH:MM:SS
+        return a * 3600 + b * 60 + c
+    if b is not None:      # MM:SS
+        return a * 60 + b
+    return a * 60.0        # MM
+
+
+def bound_limits(args, cores: int, memory: int, walltime) -> list[str]:
+    """Fit the per-run limits inside a job's (args.run_memory lowered to the memory per core);
+    returns what to say about them."""
+    per_core = memory // cores
+    notes = []
+    if args.run_memory is None or args.run_memory > per_core:
+        was = "no limit" if args.run_memory is None else size_text(args.run_memory)
+        args.run_memory = per_core
+        notes.append(f"run memory {size_text(per_core)}: the job's memory per core ({was} asked for;"
+                     " each core runs one run at a time in its own process)")
+    else:
+        notes.append(f"run memory {size_text(args.run_memory)} (the job's memory per core is {size_text(per_core)})")
+    wall = _seconds(walltime)
+    if wall is not None and (args.run_timeout is None or args.run_timeout >= wall):
+        timeout = "no run timeout" if args.run_timeout is None else f"a run timeout of {args.run_timeout:g} s"
+        notes.append(f"{timeout} with a walltime of {walltime}: a run longer than the walltime is killed"
+                     " with its job and rerun on another one")
+    return notes
+
+
+@contextlib.contextmanager
+def slurm_client(args):
+    """A Dask client of a SLURMCluster with args.jobs jobs, kept at that many until the block
+    ends (then the jobs are cancelled). Lowers args.run_memory to the job's memory per core and
+    says so on stderr."""
+    jq = _import_jobqueue()
+    import dask.config
+    from dask.utils import parse_bytes
+    from distributed import Client
+
+    with contextlib.ExitStack() as stack:
+        if args.jobqueue_config is not None:
+            stack.enter_context(dask.config.set(_dotted(_read_config(args.jobqueue_config))))
+        kw = _cluster_kwargs(args)
+        try:
+            cluster = stack.enter_context(jq.SLURMCluster(**kw))
+        except ValueError as exc:   # e.g. no cores or memory given anywhere
+            raise SystemExit(f"--cluster slurm: {exc}".rstrip() + " (--job-cores and --job-memory, or"
+                             " jobqueue.slurm.cores and .memory in a dask-jobqueue config)") from None
+        cores = int(kw.get("cores") or dask.config.get("jobqueue.slurm.cores"))
+        memory = parse_bytes(kw.get("memory") or dask.config.get("jobqueue.slurm.memory"))
+        walltime = kw.get("walltime") or dask.config.get("jobqueue.slurm.walltime", None)
+        processes = kw.get("processes") or dask.config.get("jobqueue.slurm.processes", None)
+        queue = kw.get("queue") or dask.config.get("jobqueue.slurm.queue", None)
+        for note in [
+                f"SLURM: {args.jobs} job(s) of {cores} core(s) and {size_text(memory)}"
+                f"{f', {processes} worker process(es)' if processes else ''}, walltime {walltime or 'the default'},"
+                f" partition {queue or 'the default'}; the scheduler at {cluster.scheduler_address}",
+                *bound_limits(args, cores, memory, walltime)]:
+            print(note, file=sys.stderr, flush=True)
+        cluster.scale(jobs=args.jobs)
+        stack.callback(_keep_jobs(cluster, args.jobs))
+        yield stack.enter_context(Client(cluster))
+
+
+def _keep_jobs(cluster, jobs: int):
+    """Every few seconds, submit a job in place of one that ended (dask-jobqueue does not: its
+    cluster forgets a lost worker's job after ``distributed.deploy.lost-worker-timeout``, and a
+    scale() to the same size then starts it again). Returns the function that stops it."""
+    from tornado.ioloop import PeriodicCallback
+
+    def keep():
+        if cluster.status.name == "running":
+            cluster.scale(jobs=jobs)
+    callback = PeriodicCallback(keep, KEEP_JOBS_EVERY_S * 1000)
+    cluster.loop.add_callback(callback.start)
+    return lambda: cluster.loop.add_callback(callback.stop)
