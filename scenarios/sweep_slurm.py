@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import contextlib
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from scenarios.sweep_runner import size_text
@@ -74,11 +76,17 @@ def check_arguments(parser, args) -> None:
 
 
 def _import_jobqueue():
+    # dask_jobqueue's import sets a SIGINT handler that calls sys.exit(): a Ctrl-C would end the
+    # sweep with exit status 0, as if it had succeeded. Python's own (KeyboardInterrupt) is kept.
+    handler = signal.getsignal(signal.SIGINT)
     try:
         import dask_jobqueue
     except ImportError as exc:
         raise SystemExit(f"--cluster slurm needs dask-jobqueue, which is not installed here ({exc});"
                          f" install the extra: {INSTALL_HINT}") from None
+    finally:
+        if threading.current_thread() is threading.main_thread() and handler is not None:
+            signal.signal(signal.SIGINT, handler)
     return dask_jobqueue
 
 
@@ -141,17 +149,18 @@ def bound_limits(args, cores: int, memory: int, walltime) -> list[str]:
     per_core = memory // cores
     notes = []
     if args.run_memory is None or args.run_memory > per_core:
-        was = "no limit" if args.run_memory is None else size_text(args.run_memory)
+        asked = "none" if args.run_memory is None else size_text(args.run_memory)
         args.run_memory = per_core
-        notes.append(f"run memory {size_text(per_core)}: the job's memory per core ({was} asked for;"
-                     " each core runs one run at a time in its own process)")
+        notes.append(f"run memory {size_text(per_core)}: the job's memory per core, lower than --run-memory {asked}"
+                     " (each of a job's cores runs one run at a time in a process of its own)")
     else:
-        notes.append(f"run memory {size_text(args.run_memory)} (the job's memory per core is {size_text(per_core)})")
+        notes.append(f"run memory {size_text(args.run_memory)} (--run-memory; the job's memory per core is"
+                     f" {size_text(per_core)})")
     wall = _seconds(walltime)
     if wall is not None and (args.run_timeout is None or args.run_timeout >= wall):
         timeout = "no run timeout" if args.run_timeout is None else f"a run timeout of {args.run_timeout:g} s"
-        notes.append(f"{timeout} with a walltime of {walltime}: a run longer than the walltime is killed"
-                     " with its job and rerun on another one")
+        notes.append(f"{timeout} with a walltime of {walltime}: a run longer than the walltime dies with its"
+                     " job, is retried on others (Dask's allowed-failures) and then is an error row")
     return notes
 
 

@@ -102,7 +102,7 @@ def test_a_sweep_on_slurm_equals_serial(slurm, spinner_fmu, serial_table, tmp_pa
                           capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr[-3000:]
     # the per-run memory limit fits inside the job's: 2 GiB per job of 1 core, said at the start
-    assert "run memory 2 GiB: the job's memory per core (4 GiB asked for" in done.stderr, done.stderr
+    assert "run memory 2 GiB: the job's memory per core, lower than --run-memory 4 GiB" in done.stderr, done.stderr
     assert re.search(r"SLURM: 2 job\(s\) of 1 core\(s\) and 2 GiB.*partition sweep", done.stderr), done.stderr
     df = pd.read_parquet(tmp_path / "grid.parquet")
     pd.testing.assert_frame_equal(df, serial_table, check_exact=True)
@@ -171,6 +171,28 @@ def test_the_only_job_cancelled_is_replaced(slurm, spinner_fmu, serial_table, tm
     assert len(logs) == 2 and f"dask-worker-{victim}.err" in logs, logs
 
 
+def test_ctrl_c_cancels_the_jobs_and_fails(slurm, spinner_fmu, tmp_path):
+    """SIGINT mid-sweep (Ctrl-C): a non-zero exit status, no table, no job left."""
+    p = subprocess.Popen(sweep_command(spinner_fmu, tmp_path), env=slurm.env, cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert p.stderr is not None
+        for line in p.stderr:
+            if re.search(r"\d+/\d+ runs", line):
+                break
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    assert p.returncode != 0, err
+    assert "KeyboardInterrupt" in err or p.returncode == -signal.SIGINT, err[-2000:]
+    assert not (tmp_path / "grid.parquet").exists()
+    assert not no_jobs_left(slurm), "the sweep's jobs were not cancelled"
+    assert not runners_by_job()
+
+
 def test_without_dask_jobqueue_the_message_names_the_extra(tmp_path, spinner_fmu):
     """A Python where dask_jobqueue cannot be imported (a module of that name that fails, first
     on the path): the command says what to install, before it starts anything."""
@@ -182,3 +204,39 @@ def test_without_dask_jobqueue_the_message_names_the_extra(tmp_path, spinner_fmu
     assert "--cluster slurm needs dask-jobqueue" in done.stderr, done.stderr
     assert "pip install 'rigidfmu[slurm]'" in done.stderr, done.stderr
     assert not (tmp_path / "grid.parquet").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--queue", "batch"], "--queue only with --cluster slurm"),
+    (["--jobs", "3", "--walltime", "1:00:00"], "--walltime, --jobs only with --cluster slurm"),
+    (["--cluster", "slurm", "--serial"], "--cluster slurm and --serial exclude each other"),
+    (["--cluster", "slurm", "--scheduler", "tcp://127.0.0.1:8786"], "--cluster slurm and --scheduler exclude"),
+    (["--cluster", "slurm", "--jobs", "0"], "--jobs must be at least 1, got 0"),
+])
+def test_slurm_options_out_of_place_are_refused(argv, message, capsys):
+    from scenarios import sweep
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(["run", "Spinner.fmu", "--grid", "omega0=1,2", "--stop-time", "1", "--output-interval", "0.1",
+                    "--out", "unused", *argv])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_the_run_memory_fits_in_a_job():
+    """Lowered to the job's memory per core (each core: one runner), kept where it is below."""
+    from argparse import Namespace
+
+    from scenarios import sweep_slurm
+    args = Namespace(run_memory=4 << 30, run_timeout=300.0)
+    notes = sweep_slurm.bound_limits(args, cores=4, memory=6 << 30, walltime="00:04:00")
+    assert args.run_memory == 1536 << 20
+    assert notes[0].startswith("run memory 1.5 GiB: the job's memory per core, lower than --run-memory 4 GiB")
+    assert "a run timeout of 300 s with a walltime of 00:04:00" in notes[1]
+    args = Namespace(run_memory=None, run_timeout=None)
+    sweep_slurm.bound_limits(args, cores=1, memory=2 << 30, walltime="1-00")
+    assert args.run_memory == 2 << 30
+    args = Namespace(run_memory=512 << 20, run_timeout=60.0)
+    assert len(sweep_slurm.bound_limits(args, cores=2, memory=2 << 30, walltime="2:00:00")) == 1
+    assert args.run_memory == 512 << 20
+    assert [sweep_slurm._seconds(w) for w in ("90", "01:30", "1:00:00", "2-03", "2-03:04:05", "x")] == \
+        [5400, 90, 3600, 2 * 86400 + 3 * 3600, 2 * 86400 + 3 * 3600 + 245, None]
