@@ -29,7 +29,7 @@ from pathlib import Path
 from scenarios.sweep_runner import size_text
 
 INSTALL_HINT = "pip install 'rigidfmu[slurm]'"
-KEEP_JOBS_EVERY_S = 5.0   # how often a job that ended is replaced (after Dask's lost-worker timeout)
+KEEP_JOBS_EVERY_S = 2.0   # how often a job that ended is replaced (after Dask's lost-worker timeout)
 
 # argparse dest -> SLURMCluster keyword
 _OPTIONS = {"queue": "queue", "account": "account", "job_cores": "cores", "job_memory": "memory",
@@ -202,12 +202,20 @@ def slurm_client(args):
 def _keep_jobs(cluster, jobs: int):
     """Every few seconds, submit a job in place of one that ended (dask-jobqueue does not: its
     cluster forgets a lost worker's job after ``distributed.deploy.lost-worker-timeout``, and a
-    scale() to the same size then starts it again). Returns the function that stops it."""
+    scale() to the same size then starts it again), and name on stderr the jobs submitted.
+    Returns the function that stops it."""
     from tornado.ioloop import PeriodicCallback
+    seen: set[str] = set()
 
     def keep():
-        if cluster.status.name == "running":
-            cluster.scale(jobs=jobs)
+        if cluster.status.name != "running":
+            return
+        ids = {str(job.job_id) for job in list(cluster.workers.values()) if getattr(job, "job_id", None)}
+        if ids - seen:
+            print(f"SLURM: job {', '.join(sorted(ids - seen, key=int))} submitted"
+                  f"{' in place of one that ended' if seen else ''}", file=sys.stderr, flush=True)
+            seen.update(ids)
+        cluster.scale(jobs=jobs)
     callback = PeriodicCallback(keep, KEEP_JOBS_EVERY_S * 1000)
     cluster.loop.add_callback(callback.start)
     return lambda: cluster.loop.add_callback(callback.stop)

@@ -104,6 +104,7 @@ def test_a_sweep_on_slurm_equals_serial(slurm, spinner_fmu, serial_table, tmp_pa
     # the per-run memory limit fits inside the job's: 2 GiB per job of 1 core, said at the start
     assert "run memory 2 GiB: the job's memory per core, lower than --run-memory 4 GiB" in done.stderr, done.stderr
     assert re.search(r"SLURM: 2 job\(s\) of 1 core\(s\) and 2 GiB.*partition sweep", done.stderr), done.stderr
+    assert re.search(r"SLURM: job \d+, \d+ submitted\n", done.stderr), done.stderr
     df = pd.read_parquet(tmp_path / "grid.parquet")
     pd.testing.assert_frame_equal(df, serial_table, check_exact=True)
     assert not no_jobs_left(slurm), "the sweep's jobs were not cancelled at its end"
@@ -114,7 +115,7 @@ def test_a_sweep_on_slurm_equals_serial(slurm, spinner_fmu, serial_table, tmp_pa
 
 def sweep_cancelling(slurm, cmd, cwd: Path, jobs: int):
     """Run the sweep's command line; once its first rows are in and its `jobs` jobs each have a
-    runner running, scancel one of them. Returns (table, the cancelled job, its runner pids)."""
+    runner running, scancel one of them. Returns (table, the cancelled job, its runner pids, stderr)."""
     t0 = time.monotonic()
     p = subprocess.Popen(cmd, env=slurm.env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, start_new_session=True)
@@ -140,7 +141,7 @@ def sweep_cancelling(slurm, cmd, cwd: Path, jobs: int):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
-    return pd.read_parquet(cwd / "grid.parquet"), victim, running[victim]
+    return pd.read_parquet(cwd / "grid.parquet"), victim, running[victim], "".join(lines) + err
 
 
 def assert_complete(df, serial_table, slurm, victim, runners):
@@ -154,7 +155,7 @@ def assert_complete(df, serial_table, slurm, victim, runners):
 
 def test_a_job_cancelled_mid_sweep_loses_no_row(slurm, spinner_fmu, serial_table, tmp_path):
     """scancel one of the two jobs while both run: its runs are rerun on the other, each row once."""
-    df, victim, runners = sweep_cancelling(slurm, sweep_command(spinner_fmu, tmp_path), tmp_path, jobs=2)
+    df, victim, runners, _ = sweep_cancelling(slurm, sweep_command(spinner_fmu, tmp_path), tmp_path, jobs=2)
     assert_complete(df, serial_table, slurm, victim, runners)
 
 
@@ -165,8 +166,9 @@ def test_the_only_job_cancelled_is_replaced(slurm, spinner_fmu, serial_table, tm
     cmd[cmd.index("--jobs") + 1] = "1"
     conf = tmp_path / "jobqueue.yaml"
     conf.write_text(conf.read_text() + "distributed:\n  deploy:\n    lost-worker-timeout: 1s\n")
-    df, victim, runners = sweep_cancelling(slurm, cmd, tmp_path, jobs=1)
+    df, victim, runners, err = sweep_cancelling(slurm, cmd, tmp_path, jobs=1)
     assert_complete(df, serial_table, slurm, victim, runners)
+    assert re.search(r"SLURM: job \d+ submitted in place of one that ended", err), err
     logs = sorted(f.name for f in (tmp_path / "logs").glob("*.err"))
     assert len(logs) == 2 and f"dask-worker-{victim}.err" in logs, logs
 
