@@ -167,8 +167,8 @@ def bound_limits(args, cores: int, memory: int, walltime) -> list[str]:
 @contextlib.contextmanager
 def slurm_client(args):
     """A Dask client of a SLURMCluster with args.jobs jobs, kept at that many until the block
-    ends (then the jobs are cancelled). Lowers args.run_memory to the job's memory per core and
-    says so on stderr."""
+    ends (then the jobs are cancelled), once the first job has started. Lowers args.run_memory to
+    the job's memory per core and says so on stderr."""
     jq = _import_jobqueue()
     import dask.config
     from dask.utils import parse_bytes
@@ -196,7 +196,12 @@ def slurm_client(args):
             print(note, file=sys.stderr, flush=True)
         cluster.scale(jobs=args.jobs)
         stack.callback(_keep_jobs(cluster, args.jobs))
-        yield stack.enter_context(Client(cluster))
+        client = stack.enter_context(Client(cluster))
+        if not client.scheduler_info()["workers"]:
+            # the sweep starts when a worker is there to check its limits (as long as the queue takes)
+            print("SLURM: waiting for the first job to start", file=sys.stderr, flush=True)
+            client.wait_for_workers(1)
+        yield client
 
 
 def _keep_jobs(cluster, jobs: int):

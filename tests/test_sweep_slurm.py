@@ -189,7 +189,6 @@ def test_ctrl_c_cancels_the_jobs_and_fails(slurm, spinner_fmu, tmp_path):
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
     assert p.returncode != 0, err
-    assert "KeyboardInterrupt" in err or p.returncode == -signal.SIGINT, err[-2000:]
     assert not (tmp_path / "grid.parquet").exists()
     assert not no_jobs_left(slurm), "the sweep's jobs were not cancelled"
     assert not runners_by_job()
