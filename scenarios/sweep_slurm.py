@@ -21,8 +21,11 @@ from __future__ import annotations
 
 import contextlib
 import re
+import shutil
 import signal
+import subprocess
 import sys
+import tempfile
 import threading
 from pathlib import Path
 
@@ -75,6 +78,12 @@ def check_arguments(parser, args) -> None:
             parser.error(f"--{d.replace('_', '-')} must be at least 1, got {getattr(args, d)}")
 
 
+def _fail(message: str):
+    """The sweep cannot start on SLURM: the reason, exit status 2 (as for a wrong option)."""
+    print(f"sweep: --cluster slurm: {message}", file=sys.stderr, flush=True)
+    raise SystemExit(2)
+
+
 def _import_jobqueue():
     # dask_jobqueue's import sets a SIGINT handler that calls sys.exit(): a Ctrl-C would end the
     # sweep with exit status 0, as if it had succeeded. Python's own (KeyboardInterrupt) is kept.
@@ -82,8 +91,7 @@ def _import_jobqueue():
     try:
         import dask_jobqueue
     except ImportError as exc:
-        raise SystemExit(f"--cluster slurm needs dask-jobqueue, which is not installed here ({exc});"
-                         f" install the extra: {INSTALL_HINT}") from None
+        _fail(f"needs dask-jobqueue, which is not installed here ({exc}); install the extra: {INSTALL_HINT}")
     finally:
         if threading.current_thread() is threading.main_thread() and handler is not None:
             signal.signal(signal.SIGINT, handler)
@@ -95,9 +103,9 @@ def _read_config(path: Path) -> dict:
     try:
         data = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
-        raise SystemExit(f"--jobqueue-config {path}: {exc}") from None
+        _fail(f"--jobqueue-config {path}: {exc}")
     if not isinstance(data, dict) or not isinstance(data.get("jobqueue", {}).get("slurm", {}), dict):
-        raise SystemExit(f"--jobqueue-config {path}: expected a mapping 'jobqueue: slurm: ...'")
+        _fail(f"--jobqueue-config {path}: expected a mapping 'jobqueue: slurm: ...'")
     return data
 
 
@@ -178,11 +186,16 @@ def slurm_client(args):
         if args.jobqueue_config is not None:
             stack.enter_context(dask.config.set(_dotted(_read_config(args.jobqueue_config))))
         kw = _cluster_kwargs(args)
+        if shutil.which("sbatch") is None:
+            _fail("sbatch is not on PATH: start the sweep on a machine of the SLURM cluster (a login node)")
+        failures: list[str] = []
         try:
-            cluster = stack.enter_context(jq.SLURMCluster(**kw))
-        except ValueError as exc:   # e.g. no cores or memory given anywhere
-            raise SystemExit(f"--cluster slurm: {exc}".rstrip() + " (--job-cores and --job-memory, or"
-                             " jobqueue.slurm.cores and .memory in a dask-jobqueue config)") from None
+            cluster = stack.enter_context(jq.SLURMCluster(**kw, job_cls=_job_class(failures)))
+        except ValueError as exc:   # e.g. no cores or memory given anywhere, a size it cannot read
+            hint = (" (--job-cores and --job-memory, or jobqueue.slurm.cores and .memory in a dask-jobqueue"
+                    " config)" if "specify" in str(exc) else "")
+            _fail(f"{str(exc).strip()}{hint}")
+        _test_submit(cluster.job_script())
         cores = int(kw.get("cores") or dask.config.get("jobqueue.slurm.cores"))
         memory = parse_bytes(kw.get("memory") or dask.config.get("jobqueue.slurm.memory"))
         walltime = kw.get("walltime") or dask.config.get("jobqueue.slurm.walltime", None)
@@ -200,8 +213,47 @@ def slurm_client(args):
         if not client.scheduler_info()["workers"]:
             # the sweep starts when a worker is there to check its limits (as long as the queue takes)
             print("SLURM: waiting for the first job to start", file=sys.stderr, flush=True)
-            client.wait_for_workers(1)
+            while not client.scheduler_info()["workers"]:
+                if len(failures) >= args.jobs:
+                    _fail(f"sbatch refused the jobs: {failures[0]}")
+                with contextlib.suppress(TimeoutError):
+                    client.wait_for_workers(1, timeout=1)
         yield client
+
+
+def _test_submit(script: str) -> None:
+    """``sbatch --test-only``: what SLURM would refuse (a partition, a time, a size, an account),
+    said before any job is submitted."""
+    with tempfile.NamedTemporaryFile("w", suffix=".sh", prefix="sweep-job-") as f:
+        f.write(script)
+        f.flush()
+        try:
+            done = subprocess.run(["sbatch", "--test-only", f.name], capture_output=True, text=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            _fail("sbatch --test-only did not answer within 60 s")
+    if done.returncode != 0:
+        _fail(f"sbatch refuses the job: {_sbatch_error(done.stderr or done.stdout)}")
+
+
+def _sbatch_error(text: str) -> str:
+    lines = [ln.strip() for ln in text.strip().splitlines() if ln.strip()]
+    return "; ".join(ln.removeprefix("sbatch: error: ") for ln in lines) or "no message"
+
+
+def _job_class(failures: list[str]):
+    """dask-jobqueue's SLURMJob that records why sbatch refused it (dask-jobqueue only logs it
+    and waits for the job for ever)."""
+    from dask_jobqueue.slurm import SLURMJob
+
+    class Job(SLURMJob):
+        async def start(self):
+            try:
+                await super().start()
+            except Exception as exc:
+                m = re.search(r"stderr:\s*(.*)", str(exc), re.S)
+                failures.append(_sbatch_error(m.group(1)) if m else f"{type(exc).__name__}: {exc}")
+                raise
+    return Job
 
 
 def _keep_jobs(cluster, jobs: int):

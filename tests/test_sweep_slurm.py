@@ -48,7 +48,8 @@ jobqueue:
 @pytest.fixture(scope="module")
 def slurm():
     pytest.importorskip("dask_jobqueue", reason="dask-jobqueue is not installed (pip install 'rigidfmu[slurm]')")
-    require_debian({"slurm-wlm": "slurmctld", "slurmd": "slurmd", "slurm-client": "sbatch", "munge": "munged"})
+    require_debian({"slurm-wlm": "/usr/sbin/slurmctld", "slurmd": "/usr/sbin/slurmd", "slurm-client": "sbatch",
+                    "munge": "/usr/sbin/munged"})
     try:
         cluster = slurm_cluster.start()
     except slurm_cluster.Unavailable as exc:
@@ -194,6 +195,16 @@ def test_ctrl_c_cancels_the_jobs_and_fails(slurm, spinner_fmu, tmp_path):
     assert not runners_by_job()
 
 
+def test_a_job_slurm_refuses_is_an_error_before_any_job(slurm, spinner_fmu, tmp_path):
+    """A partition the cluster does not have: sbatch's reason, exit status 2, nothing submitted."""
+    cmd = sweep_command(spinner_fmu, tmp_path)
+    cmd[cmd.index("--queue") + 1] = "nosuch"
+    done = subprocess.run(cmd, env=slurm.env, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert "sweep: --cluster slurm: sbatch refuses the job: invalid partition specified: nosuch" in done.stderr
+    assert not slurm.jobs() and not (tmp_path / "grid.parquet").exists()
+
+
 def test_without_dask_jobqueue_the_message_names_the_extra(tmp_path, spinner_fmu):
     """A Python where dask_jobqueue cannot be imported (a module of that name that fails, first
     on the path): the command says what to install, before it starts anything."""
@@ -201,8 +212,8 @@ def test_without_dask_jobqueue_the_message_names_the_extra(tmp_path, spinner_fmu
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")])))
     done = subprocess.run([*SWEEP, str(spinner_fmu), *GRID, *JOBS, "--out", str(tmp_path / "grid")],
                           env=env, capture_output=True, text=True, timeout=60)
-    assert done.returncode != 0
-    assert "--cluster slurm needs dask-jobqueue" in done.stderr, done.stderr
+    assert done.returncode == 2
+    assert "sweep: --cluster slurm: needs dask-jobqueue" in done.stderr, done.stderr
     assert "pip install 'rigidfmu[slurm]'" in done.stderr, done.stderr
     assert not (tmp_path / "grid.parquet").exists()
 
