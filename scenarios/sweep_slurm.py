@@ -222,7 +222,7 @@ def slurm_client(args):
 
 
 def _test_submit(script: str) -> None:
-    """``sbatch --test-only``: what SLURM would refuse (a partition, a time, a size, an account),
+    """``sbatch --test-only``: what SLURM would refuse (a partition, a time limit, a size),
     said before any job is submitted."""
     with tempfile.NamedTemporaryFile("w", suffix=".sh", prefix="sweep-job-") as f:
         f.write(script)
