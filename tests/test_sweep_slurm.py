@@ -1,4 +1,4 @@
-"""The sweep on a real SLURM, driven as a user drives it: ``sweep.py run ... --cluster slurm``
+"""The sweep on a real SLURM, driven as a user drives it: ``rigidfmu-sweep run ... --cluster slurm``
 with the partition, cores, memory, walltime and job count on the command line and the rest in
 a dask-jobqueue config file, against a single-node SLURM this module starts on the machine
 (tests/slurm_cluster.py). Its table must equal ``--serial`` bit for bit, also when one of its two
@@ -23,8 +23,7 @@ import pytest
 import slurm_cluster
 from system_packages import require_debian
 
-ROOT = Path(__file__).resolve().parents[1]
-SWEEP = [sys.executable, str(ROOT / "scenarios" / "sweep.py"), "run"]
+SWEEP = [sys.executable, "-m", "rigidfmu_scenarios.studies.sweep", "run"]
 
 # 12 runs of ~0.4 s CPU each: after the first progress line (2 rows) both jobs have runs left
 GRID = ["--grid", "omega0=2:40:6", "--grid", "theta0=0.3,1.1", "--stop-time", "100",
@@ -89,7 +88,7 @@ def runners_by_job() -> dict[str, list[int]]:
     out: dict[str, list[int]] = {}
     for proc in psutil.process_iter(["cmdline"]):
         try:
-            if "scenarios.sweep_runner" in " ".join(proc.info["cmdline"] or ()):
+            if "rigidfmu_scenarios.studies.sweep_runner" in " ".join(proc.info["cmdline"] or ()):
                 job = proc.environ().get("SLURM_JOB_ID")
                 if job:
                     out.setdefault(job, []).append(proc.pid)
@@ -226,7 +225,7 @@ def test_without_dask_jobqueue_the_message_names_the_extra(tmp_path, spinner_fmu
     (["--cluster", "slurm", "--jobs", "0"], "--jobs must be at least 1, got 0"),
 ])
 def test_slurm_options_out_of_place_are_refused(argv, message, capsys):
-    from scenarios import sweep
+    from rigidfmu_scenarios.studies import sweep
     with pytest.raises(SystemExit) as exc:
         sweep.main(["run", "Spinner.fmu", "--grid", "omega0=1,2", "--stop-time", "1", "--output-interval", "0.1",
                     "--out", "unused", *argv])
@@ -238,7 +237,7 @@ def test_the_run_memory_fits_in_a_job():
     """Lowered to the job's memory per core (each core: one runner), kept where it is below."""
     from argparse import Namespace
 
-    from scenarios import sweep_slurm
+    from rigidfmu_scenarios.studies import sweep_slurm
     args = Namespace(run_memory=4 << 30, run_timeout=300.0)
     notes = sweep_slurm.bound_limits(args, cores=4, memory=6 << 30, walltime="00:04:00")
     assert args.run_memory == 1536 << 20

@@ -1,7 +1,7 @@
 """A sweep on a SLURM batch system: its Dask workers as SLURM jobs (dask-jobqueue's
 ``SLURMCluster``), the scheduler in the sweep's own process on the node it is started from.
 
-``python scenarios/sweep.py run ... --cluster slurm --queue PARTITION --job-cores 4
+``rigidfmu-sweep run ... --cluster slurm --queue PARTITION --job-cores 4
 --job-memory 8GiB --walltime 02:00:00 --jobs 3`` submits 3 jobs of 4 cores and 8 GiB each; a job
 runs ``--job-processes`` Dask worker processes (default: dask-jobqueue's choice) with the job's
 cores shared out as their threads, from this process's Python (the same environment). What is
@@ -29,7 +29,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from scenarios.sweep_runner import size_text
+from rigidfmu_scenarios.studies.sweep_runner import size_text
 
 INSTALL_HINT = "pip install 'rigidfmu[slurm]'"
 KEEP_JOBS_EVERY_S = 2.0   # how often a job that ended is replaced (after Dask's lost-worker timeout)
