@@ -28,6 +28,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
+from typing import NoReturn
 
 from rigidfmu_scenarios.studies.sweep_runner import size_text
 
@@ -78,7 +79,7 @@ def check_arguments(parser, args) -> None:
             parser.error(f"--{d.replace('_', '-')} must be at least 1, got {getattr(args, d)}")
 
 
-def _fail(message: str):
+def _fail(message: str) -> NoReturn:
     """The sweep cannot start on SLURM: the reason, exit status 2 (as for a wrong option)."""
     print(f"sweep: --cluster slurm: {message}", file=sys.stderr, flush=True)
     raise SystemExit(2)
@@ -104,7 +105,8 @@ def _read_config(path: Path) -> dict:
         data = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         _fail(f"--jobqueue-config {path}: {exc}")
-    if not isinstance(data, dict) or not isinstance(data.get("jobqueue", {}).get("slurm", {}), dict):
+    if not isinstance(data, dict) or not isinstance(data.get("jobqueue"), dict) \
+            or not isinstance(data["jobqueue"].get("slurm", {}), dict):
         _fail(f"--jobqueue-config {path}: expected a mapping 'jobqueue: slurm: ...'")
     return data
 
@@ -136,19 +138,15 @@ def _cluster_kwargs(args) -> dict:
 
 def _seconds(walltime: str | None) -> float | None:
     """SLURM's time formats ([D-]HH:MM:SS, MM:SS, MM, D-HH, D-HH:MM) in seconds; None if unknown."""
-    if not walltime:
-        return None
-    m = re.fullmatch(r"(?:(\d+)-)?(\d+)(?::(\d+))?(?::(\d+))?", str(walltime).strip())
+    m = re.fullmatch(r"(?:(\d+)-)?(\d+(?::\d+){0,2})", str(walltime or "").strip())
     if not m:
         return None
-    days, a, b, c = (int(x) if x else None for x in m.groups())
-    if days is not None:   # D-HH[:MM[:SS]]
-        return days * 86400 + a * 3600 + (b or 0) * 60 + (c or 0)
-    if c is not None:      # HH:MM:SS
-        return a * 3600 + b * 60 + c
-    if b is not None:      # MM:SS
-        return a * 60 + b
-    return a * 60.0        # MM
+    parts = [int(x) for x in m.group(2).split(":")]
+    if m.group(1) is not None:   # D-HH[:MM[:SS]]
+        hms = parts + [0] * (3 - len(parts))
+        return int(m.group(1)) * 86400 + hms[0] * 3600 + hms[1] * 60 + hms[2]
+    scale = {1: [60], 2: [60, 1], 3: [3600, 60, 1]}[len(parts)]   # MM, MM:SS, HH:MM:SS
+    return float(sum(p * f for p, f in zip(parts, scale)))
 
 
 def bound_limits(args, cores: int, memory: int, walltime) -> list[str]:
