@@ -3,9 +3,10 @@
 and socket, its own slurm.conf (``SLURM_CONF`` points every SLURM command at it), free ports, and
 nothing written to /etc or /run.
 
-``start()`` first stops whatever an earlier run left behind (daemons whose command line names
-``BASE``, by pid; then the folder), waits until ``sinfo`` shows the node idle, and returns a
-``Slurm``; ``Slurm.stop()`` cancels the jobs, stops the daemons and removes the folder. The
+``start()`` first stops whatever an earlier run left behind (``leftovers()``: the daemons, whose
+command lines name ``BASE``, and the jobs' processes, whose environments name its slurm.conf; then
+the folder), waits until ``sinfo`` shows the node idle, and returns a ``Slurm``; ``Slurm.stop()``
+cancels the jobs, stops all those processes and removes the folder. The
 daemons need root (slurmd starts jobs as their users); ``start()`` raises ``Unavailable`` with
 the reason where this machine cannot run them.
 """
@@ -67,7 +68,7 @@ class Slurm:
             self.lock.close()   # type: ignore[attr-defined]
 
 
-def _ours() -> list[int]:
+def leftovers() -> list[int]:
     """Pids of what was started from BASE: the daemons (their command lines name it) and their
     descendants, the jobs among them (their environments name its slurm.conf)."""
     conf = f"SLURM_CONF={BASE / 'slurm.conf'}".encode()
@@ -88,17 +89,17 @@ def _ours() -> list[int]:
 def _stop_daemons(wait_s: float = 10.0) -> None:
     """SIGTERM to those processes, SIGKILL to those still there after wait_s; raises if any is left."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
-        for pid in _ours():
+        for pid in leftovers():
             try:
                 os.kill(pid, sig)
             except ProcessLookupError:
                 pass
         end = time.monotonic() + wait_s
-        while _ours() and time.monotonic() < end:
+        while leftovers() and time.monotonic() < end:
             time.sleep(0.1)
-        if not _ours():
+        if not leftovers():
             return
-    raise RuntimeError(f"SLURM test daemons still running: pids {_ours()}")
+    raise RuntimeError(f"SLURM test daemons still running: pids {leftovers()}")
 
 
 def _free_ports(n: int) -> list[int]:

@@ -2,7 +2,9 @@
 with the partition, cores, memory, walltime and job count on the command line and the rest in
 a dask-jobqueue config file, against a single-node SLURM this module starts on the machine
 (tests/slurm_cluster.py). Its table must equal ``--serial`` bit for bit, also when one of its two
-worker jobs is cancelled with ``scancel`` while it runs; no job may be left afterwards.
+worker jobs is cancelled with ``scancel`` while it runs, and when its only job is (a new one takes
+over, as after a walltime); a Ctrl-C fails it; a job SLURM refuses is one error before any job.
+No job or SLURM process may be left afterwards.
 
 Without the Debian packages (and root to install them or to run slurmd) the tests skip, saying why.
 """
@@ -57,7 +59,7 @@ def slurm():
         yield cluster
     finally:
         cluster.stop()
-    assert not slurm_cluster._ours(), "SLURM processes left after stop()"
+    assert not slurm_cluster.leftovers(), "SLURM processes left after stop()"
 
 
 @pytest.fixture(scope="module")
