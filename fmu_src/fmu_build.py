@@ -190,6 +190,49 @@ class Preset:
                                       description=self.description)
 
 
+# --- the FMU's documentation and icon (fmu_doc.py, fmu_icon.py: build-time only) --------------
+# Not part of source_hash: that names the code an FMU runs, and the page and the icon run nothing.
+def model_info(name: str, fmi: int, preset: Preset | None = None):
+    """(the FMI class, fmu_doc.ModelInfo) of the FMU ``name`` (or of ``preset``): its table with
+    the preset's starts applied, as the generated preset module applies them inside the FMU."""
+    import dataclasses
+    import importlib
+
+    from fmu_doc import ModelInfo
+
+    base = name if preset is None else preset.base
+    cls = getattr(importlib.import_module(f"rigidfmu.{MODELS[base] if fmi == 2 else 'fmi3.models'}"), base)
+    variables = cls.VARIABLES
+    description, experiment = cls.description, cls.EXPERIMENT
+    if preset is not None:
+        variables = tuple(dataclasses.replace(v, start=preset.starts[v.name]) if v.name in preset.starts
+                          else v for v in variables)
+        description, experiment = preset.description, preset.experiment
+    return cls, ModelInfo(name, base, fmi, description, dict(experiment), variables)
+
+
+def add_documentation(fmu: Path, name: str, fmi: int, preset: Preset | None = None) -> None:
+    """Add documentation/index.html and the icon (model.png in FMI 2.0, terminalsAndIcons/icon.png
+    in FMI 3.0) to the built FMU; they describe its model description and binaries as they are."""
+    import fmu_doc
+    import fmu_icon
+
+    cls, info = model_info(name, fmi, preset)
+    with zipfile.ZipFile(fmu) as z:
+        names = z.namelist()
+        description = z.read("modelDescription.xml")
+    platforms = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+    icon = fmu_icon.icon(info.base)
+    page = fmu_doc.documentation(cls, info, description, icon,
+                                 fmu_doc.supported_pythons(HERE / "native" / "pyembed.h"),
+                                 requirement_names(), platforms)
+    with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as z:   # normalize_archive orders them
+        for member, data in ((fmu_doc.MEMBER, page), (fmu_doc.ICON_MEMBER[fmi], icon)):
+            if member in names:
+                raise RuntimeError(f"{fmu} already has {member}")
+            z.writestr(member, data)
+
+
 def build_fmu(name: str, dest: Path = DEFAULT_DEST, wrapper: Path | None = None,
               record: bytes | None = None, preset: Preset | None = None) -> Path:
     """Build ``dest/<name>.fmu`` and return its path; ``wrapper``: an already compiled native layer;
@@ -222,6 +265,7 @@ def build_fmu(name: str, dest: Path = DEFAULT_DEST, wrapper: Path | None = None,
         # our own FMI 2.0 layer replaces pythonfmu's linux64 binary (see native/rigidfmu_fmi2.c)
         install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native"),
                          {RECORD_NAME: record} if record is not None else None)
+        add_documentation(fmu, name, 2, preset)
         normalize_archive(fmu)
     return fmu
 
@@ -286,6 +330,7 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Prese
         # our own FMI 3.0 layer replaces pythonfmu3's x86_64-linux binary
         install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native", fmi=3),
                          {RECORD_NAME: record} if record is not None else None, fmi=3)
+        add_documentation(fmu, name, 3, preset)
         normalize_archive(fmu)
     return fmu
 
