@@ -308,7 +308,7 @@ def _variables_table(info: ModelInfo, refs: dict) -> str:
     groups = []
     if info.fmi == 3:
         groups.append(_group([("time", None)], refs, "independent", "continuous", "Float64", "s",
-                             "", "the independent variable", None))
+                             "", "simulation time", None))
     for var in info.variables:
         rng = (_e(var.range_text()) if var.causality in ("parameter", "input")
                and var.type != "Boolean" else "")
