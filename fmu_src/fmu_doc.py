@@ -315,7 +315,7 @@ def _variables_table(info: ModelInfo, refs: dict) -> str:
         description = var.description
         dims = DIMS[var.shape]
         if info.fmi == 3 and dims:
-            description += (f"; an array of {' x '.join(map(str, dims))}, row-major"
+            description += (f"; an array of {' x '.join(map(str, dims))}" + (", row-major" if len(dims) > 1 else "")
                             + (f", symmetric: {var.name}[i,j] = {var.name}[j,i]" if var.shape == "sym3" else ""))
         elif info.fmi == 2 and var.shape == "sym3":
             description += "; the six independent entries of a symmetric tensor"
@@ -362,7 +362,7 @@ def _refusals_section(cls, info: ModelInfo) -> str:
             ranged.append((var, bad))
     out = [f"""<p>Every refusal returns <code>{error}</code> (or <code>{discard}</code> where
 the step was not taken) and logs a message that names the variable or the call, the value and what
-is valid; the instance is not left half-changed. Parameters are checked at
+is valid. Parameters are checked at
 <code>{p}ExitInitializationMode</code>, inputs there and at every <code>{p}DoStep</code>. The
 messages below are the FMU's own, produced by its checks on these values.</p>
 <table class="refusals">
@@ -395,6 +395,14 @@ messages below are the FMU's own, produced by its checks on these values.</p>
                    f"<td><code>{error}</code></td><td><code>{_e(message)}</code></td></tr>")
     out.append("</tbody>\n</table>")
     state = "fmi2SetFMUstate" if fmi == 2 else "fmi3SetFMUState"
+    sym = ""
+    if fmi == 3:
+        from rigidfmu.fmi3.slave import SYMMETRY_RTOL     # the FMI 3.0 adapter's own tolerance
+        symmetric = [v.name for v in info.variables if v.shape == "sym3" and v.causality == "parameter"]
+        sym = "".join(f"""<li><code>{_e(n)}</code> (a 3 x 3 array here) that is not symmetric to
+round-off (|J<sub>ij</sub> − J<sub>ji</sub>| ≤ {SYMMETRY_RTOL:g} max|J|): <code>{error}</code> at
+<code>{p}ExitInitializationMode</code> naming both entries.</li>
+""" for n in symmetric)
     out.append(f"""<ul>
 <li>Setting a parameter after <code>{p}ExitInitializationMode</code>, or setting an output or a
 calculated parameter: <code>{error}</code> naming it. An unknown value reference or one of another
@@ -402,7 +410,7 @@ type: <code>{error}</code> naming both.</li>
 <li>A communication step that needs more than {TableLifecycle.MAX_INTERNAL_STEPS:,} internal steps:
 <code>{discard}</code> before any work, with the longest step that would be accepted; restore an
 FMU state saved before it (<code>{state}</code>) and take shorter steps.</li>
-<li>Values in range whose results overflow: <code>{error}</code> naming the output that became
+{sym}<li>Values in range whose results overflow: <code>{error}</code> naming the output that became
 non-finite and the parameters or inputs of extreme magnitude.</li>
 <li>After any other <code>{error}</code> only getters, <code>{p}Reset</code>,
 <code>{state}</code> and <code>{p}FreeInstance</code> are allowed.</li>
@@ -504,6 +512,22 @@ a Python without numpy is named with the command that installs it.</li>
 """
 
 
+def _naming(info: ModelInfo) -> str:
+    """How vectors and matrices appear, with this model's own names as the examples."""
+    vector = next((v for v in info.variables if v.shape in ("vec3", "vec4")), None)
+    matrix = next((v for v in info.variables if v.shape == "mat3"), None)
+    if info.fmi == 2:
+        examples = ([f"<code>{_e(scalar_name(vector, (0,)))}</code>"] if vector else []) + (
+            [f"<code>{_e(scalar_name(matrix, (1, 2)))}</code> (row 2, column 3)"] if matrix else [])
+        return ("Vectors and matrices are structured scalars with 1-based indices"
+                + (f": {', '.join(examples)}." if examples else "."))
+    text = "Vectors and matrices are array variables; their values are given and read row-major"
+    if matrix:
+        m = matrix.name
+        text += f" (<code>{_e(m)}</code> = {m}[1,1], {m}[1,2], {m}[1,3], {m}[2,1], …)"
+    return text + "."
+
+
 def documentation(cls, info: ModelInfo, model_description: bytes, icon_png: bytes,
                   pythons: str, requirements: dict, platforms: list[str]) -> bytes:
     """The bytes of documentation/index.html for the FMU ``info`` describes; ``cls``: its FMI class
@@ -520,10 +544,7 @@ def documentation(cls, info: ModelInfo, model_description: bytes, icon_png: byte
     sections = [("model", "The model"), ("variables", "Variables"), ("experiment", "Default experiment"),
                 ("refusals", "Refusals"), ("running", "Running it"), ("python", "The Python it needs")]
     nav = "".join(f'<li><a href="#{k}">{_e(t)}</a></li>' for k, t in sections)
-    naming = ("Vectors and matrices are structured scalars with 1-based indices: <code>r0[1]</code>, "
-              "<code>R[2,3]</code> (row 2, column 3)." if info.fmi == 2 else
-              "Vectors and matrices are array variables; their values are given and read "
-              "row-major (<code>R</code> = R[1,1], R[1,2], R[1,3], R[2,1], …).")
+    naming = _naming(info)
     page = f"""<!DOCTYPE html>
 <html lang="en">
 <head>
