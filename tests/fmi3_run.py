@@ -11,7 +11,7 @@ A job: {"kind": ..., "fmu": path, "start": {name: value}, "steps": N, "h": H, "t
 at the start and after every step, read with one fmi3GetFloat64, as tests/c_host/fmu_run3.c
 reads them. Kinds:
   run        one instance: instantiate, fmi3EnterInitializationMode(tol, 0, N H), set, exit,
-             N steps
+             N steps ("cpu_seconds": the process's CPU time of the steps)
   simulate   fmpy.simulate_fmu on the same grid (rows of the recorded outputs)
   state      a run that saves its FMU state after K = N // 2 steps (serialised), continues, and
              then replays the steps after K twice: restored in the same instance, and
@@ -20,14 +20,18 @@ reads them. Kinds:
   together   two instances side by side (one step each in turn), the second with "start2"
   cycles     "n" times: load, instantiate, 3 steps, free, unload; the distinct final rows
              and whether the library stayed mapped
+  refuse     a run whose start values the FMU must refuse: "refused" is [the FMI function,
+             its status] (None if nothing was refused), "log" the messages
 """
 from __future__ import annotations
 
 import json
 import shutil
 import sys
+import time
 
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import extract, platform_tuple, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 
 
@@ -105,10 +109,19 @@ def run(job):
                 rows.add(tuple(trace[-1]))
                 inst.terminate()
                 inst.freeInstance()          # fmpy unloads the library here
-            so = "%s/binaries/x86_64-linux/%s.so" % (m.dir, m.md.coSimulation.modelIdentifier)
+            so = "%s/binaries/%s/%s.so" % (m.dir, platform_tuple, m.md.coSimulation.modelIdentifier)
             with open("/proc/self/maps") as maps:
                 out["still_mapped"] = so in maps.read()
             out["distinct"] = sorted(map(list, rows))
+        elif job["kind"] == "refuse":
+            inst = m.new()
+            out["refused"] = None
+            try:
+                m.initialize(inst, job, start)
+                m.steps(inst, job, 0, steps, [])
+            except FMICallException as exc:
+                out["refused"] = [exc.function, exc.status]
+            inst.freeInstance()
         elif job["kind"] == "together":
             a, b = m.new("a"), m.new("b")
             m.initialize(a, job, start)
@@ -125,7 +138,9 @@ def run(job):
             m.initialize(inst, job, start)
             rows = out["rows"] = [m.row(inst, 0.0)]
             half = steps // 2
+            cpu = time.process_time()
             m.steps(inst, job, 0, half if job["kind"] == "state" else steps, rows)
+            out["cpu_seconds"] = time.process_time() - cpu
             if job["kind"] == "state":
                 state = inst.getFMUState()
                 blob = inst.serializeFMUState(state)
@@ -168,4 +183,4 @@ if __name__ == "__main__":
 
     results = [run(job) for job in json.loads(sys.argv[1])]
     print(json.dumps({"python": "%d.%d.%d" % sys.version_info[:3], "numpy": numpy.__version__,
-                      "results": results}))
+                      "platform": platform_tuple, "results": results}))
