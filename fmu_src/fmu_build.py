@@ -214,23 +214,31 @@ def model_info(name: str, fmi: int, preset: Preset | None = None):
     return cls, ModelInfo(name, base, fmi, description, dict(experiment), variables)
 
 
-def add_documentation(fmu: Path, name: str, fmi: int, preset: Preset | None = None) -> None:
-    """Add documentation/index.html and the icon (model.png in FMI 2.0, terminalsAndIcons/icon.png
-    in FMI 3.0) to the built FMU; they describe its model description and binaries as they are."""
+def documentation_members(names, description: bytes, name: str, fmi: int,
+                          preset: Preset | None = None) -> dict:
+    """{member: bytes} of documentation/index.html and the icon (model.png in FMI 2.0,
+    terminalsAndIcons/icon.png in FMI 3.0) of the FMU whose members are ``names`` and whose model
+    description is ``description``: the page names its binaries/ folders and value references."""
     import fmu_doc
     import fmu_icon
 
     cls, info = model_info(name, fmi, preset)
-    with zipfile.ZipFile(fmu) as z:
-        names = z.namelist()
-        description = z.read("modelDescription.xml")
     platforms = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
     icon = fmu_icon.icon(info.base)
     page = fmu_doc.documentation(cls, info, description, icon,
                                  fmu_doc.supported_pythons(HERE / "native" / "pyembed.h"),
                                  requirement_names(), platforms)
+    return {fmu_doc.MEMBER: page, fmu_doc.ICON_MEMBER[fmi]: icon}
+
+
+def add_documentation(fmu: Path, name: str, fmi: int, preset: Preset | None = None) -> None:
+    """Add the page and the icon (:func:`documentation_members`) to the built FMU."""
+    with zipfile.ZipFile(fmu) as z:
+        names = z.namelist()
+        description = z.read("modelDescription.xml")
+    members = documentation_members(names, description, name, fmi, preset)
     with zipfile.ZipFile(fmu, "a", zipfile.ZIP_DEFLATED) as z:   # normalize_archive orders them
-        for member, data in ((fmu_doc.MEMBER, page), (fmu_doc.ICON_MEMBER[fmi], icon)):
+        for member, data in members.items():
             if member in names:
                 raise RuntimeError(f"{fmu} already has {member}")
             z.writestr(member, data)

@@ -25,7 +25,6 @@ from xml.etree import ElementTree as ET
 import pytest
 
 import fmu_build
-import fmu_doc
 import fmu_icon
 from fmu_run import built_once
 from rigidfmu_crosscheck import cases, fmus
@@ -323,15 +322,10 @@ def test_the_page_and_icon_are_reproducible_from_the_fmu_they_describe(satellite
                              (presets["SatelliteCornerMass"], 2,
                               fmus.preset(cases.case("SatelliteCornerMass")))):
         members = _members(Path(fmu).read_bytes())
-        name = Path(fmu).stem
-        cls, info = fmu_build.model_info(name, fmi, preset)
-        icon = fmu_icon.icon(info.base)
-        platforms = sorted({n.split("/")[1] for n in members if n.startswith("binaries/") and n.count("/") >= 2})
-        again = fmu_doc.documentation(cls, info, members["modelDescription.xml"], icon,
-                                      fmu_doc.supported_pythons(Path(fmu_build.HERE) / "native" / "pyembed.h"),
-                                      fmu_build.requirement_names(), platforms)
-        assert again == members[PAGE], fmu
-        assert icon == members[ICON[fmi]] == fmu_icon.icon(info.base), fmu
+        again = fmu_build.documentation_members(
+            [n for n in members if n not in (PAGE, ICON[fmi])], members["modelDescription.xml"],
+            Path(fmu).stem, fmi, preset)
+        assert again == {PAGE: members[PAGE], ICON[fmi]: members[ICON[fmi]]}, fmu
 
 
 def test_the_refusals_on_the_page_are_the_fmus_own(satellite_fmu):
