@@ -234,7 +234,7 @@ def _same_start(shown: str, written: str, kind: str, fmi: int, where):
             assert x == y, (where, x, y)
 
 
-def test_the_page_is_valid_self_contained_html5(archives, satellite_fmu, tmp_path):
+def test_the_page_is_valid_self_contained_html5(archives, tmp_path):
     seen = set()
     for label, data in archives.items():
         page_bytes = _members(data)[PAGE]
