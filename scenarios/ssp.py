@@ -40,7 +40,7 @@ import zipfile
 from pathlib import Path
 
 from fmpy import read_model_description
-from fmu_build import _zip_date  # one timestamp rule for every archive we write
+from fmu_build import _zip_date, portable_bytes  # one timestamp rule for every archive we write
 
 from scenarios import cosim  # the loop: its parameters, connections, step and stop time
 
@@ -163,13 +163,15 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
 
 def write_ssp(satellite_fmu, detumbler_fmu, dest, step: float = cosim.STEP,
               stop_time: float = cosim.STOP_TIME) -> Path:
-    """Write the SSP package ``dest`` (reproducibly: sorted members, the build's timestamp)."""
+    """Write the SSP package ``dest`` (reproducibly: sorted members, the build's timestamp), its
+    FMUs portable (fmu_build.portable_bytes: no path of this machine)."""
     fmus = {"satellite": Path(satellite_fmu), "detumbler": Path(detumbler_fmu)}
     mds = {c: read_model_description(str(f)) for c, f in fmus.items()}
     members = {SSD_NAME: ssd_xml(mds, parameters(mds["satellite"], mds["detumbler"]), step,
                                  stop_time)}
     for comp, fmu in fmus.items():
-        members[f"resources/{COMPONENTS[comp]}"] = fmu.read_bytes()
+        # a package for other machines: its FMUs without the record of this machine's Python
+        members[f"resources/{COMPONENTS[comp]}"] = portable_bytes(fmu.read_bytes())
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_name(f".{dest.name}.tmp")

@@ -1003,9 +1003,11 @@ def test_same_inputs_give_bit_identical_outputs_run_after_run_and_process_after_
 
 sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
 import build_native  # noqa: E402
+import fmu_build  # noqa: E402
 
 ALLOWED_MEMBERS = [r"modelDescription\.xml", r"binaries/linux64/(Satellite|Spinner)\.so",
-                   r"binaries/win64/(Satellite|Spinner)\.dll",      # pythonfmu's stock Windows binary
+                   r"sources/(pyembed|pymodel|rigidfmu_fmi2)\.c", r"sources/(pyembed|pyembed_api|pymodel)\.h",
+                   r"sources/pyprobe\.inc",
                    r"resources/slavemodule\.txt", r"resources/requirements\.txt",
                    r"resources/(satellite|spinner)_[0-9a-f]{12}\.py",
                    r"resources/pythonfmu/[a-z0-9_]+\.py",
@@ -1040,8 +1042,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
             xml = z.read("modelDescription.xml").decode()
         guid = re.search(r'guid="([^"]+)"', xml).group(1)
         assert re.fullmatch(r"[0-9a-f]{8}-[0-9a-f]{4}-5[0-9a-f]{3}-[89ab][0-9a-f]{3}-[0-9a-f]{12}", guid)
-        if not os.environ.get("SOURCE_DATE_EPOCH"):
-            assert "generationDateAndTime" not in xml
+        assert f' generationDateAndTime="{fmu_build.generation_date()}"' in xml
 
 
 def _build(dest, env_extra=None):
@@ -1061,22 +1062,49 @@ def _members(fmu):
 @pytest.mark.fmu
 def test_rebuilding_gives_the_same_archives(tmp_path):
     """Two builds are byte for byte the same; with SOURCE_DATE_EPOCH set, only the documented fields
-    differ: generationDateAndTime and the members' timestamps (the GUID is the same)."""
+    differ: generationDateAndTime and the members' timestamps (the GUID is the same). Without it
+    the date is HEAD's commit time in a git checkout (this one), else 1980-01-01."""
     a = _build(tmp_path / "a")
     b = _build(tmp_path / "b")
     c = _build(tmp_path / "c", {"SOURCE_DATE_EPOCH": "1700000000"})
+    commit = subprocess.run(["git", "-C", str(ROOT), "log", "-1", "--format=%ct"],
+                            capture_output=True, text=True)
+    epoch = int(commit.stdout) if commit.returncode == 0 else fmu_build.FALLBACK_EPOCH
+    default = time.gmtime(epoch)
+    date = time.strftime("%Y-%m-%dT%H:%M:%SZ", default)
     for name in ("Satellite.fmu", "Spinner.fmu"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
         ma, mc = _members(a / name), _members(c / name)
         assert list(ma) == list(mc)
-        assert {d for d, _ in ma.values()} == {(1980, 1, 1, 0, 0, 0)}
+        # a zip's time of day has 2 s steps
+        assert {d for d, _ in ma.values()} == {(*default[:5], default[5] // 2 * 2)}
         assert {d for d, _ in mc.values()} == {(2023, 11, 14, 22, 13, 20)}
         for member in ma:
             if member != "modelDescription.xml":
                 assert ma[member][1] == mc[member][1], member
         xa, xc = ma["modelDescription.xml"][1].decode(), mc["modelDescription.xml"][1].decode()
-        assert ' generationDateAndTime="2023-11-14T22:13:20+00:00"' in xc
-        assert xc.replace(' generationDateAndTime="2023-11-14T22:13:20+00:00"', "") == xa
+        assert ' generationDateAndTime="2023-11-14T22:13:20Z"' in xc
+        assert xc.replace("2023-11-14T22:13:20Z", date) == xa
+
+
+@pytest.mark.fmu
+def test_fmi3_rebuilding_gives_the_same_archives(tmp_path):
+    """The FMI 3.0 FMUs too: their instantiationToken is derived from the content (pythonfmu3
+    draws a uuid1: the build's time and this machine's MAC address), their date is the build's."""
+    built = []
+    for folder in ("a", "b"):
+        env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
+        proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--fmi3",
+                               "--dest", str(tmp_path / folder)], capture_output=True, text=True,
+                              env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        built.append(tmp_path / folder / "fmi3")
+    for name in ("Satellite.fmu", "Spinner.fmu"):
+        assert (built[0] / name).read_bytes() == (built[1] / name).read_bytes(), name
+        with zipfile.ZipFile(built[0] / name) as z:
+            xml = z.read("modelDescription.xml").decode()
+        token = re.search(r'instantiationToken="([^"]+)"', xml).group(1)
+        assert re.fullmatch(r"[0-9a-f]{8}-[0-9a-f]{4}-5[0-9a-f]{3}-[89ab][0-9a-f]{3}-[0-9a-f]{12}", token)
 
 
 # --- a Python environment without numpy -------------------------------------------------------------

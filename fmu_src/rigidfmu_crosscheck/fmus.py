@@ -5,7 +5,6 @@ pythonfmu3, each with our native layer, exactly as ``build/`` and ``build/fmi3/`
 """
 from __future__ import annotations
 
-import sys
 import tempfile
 from pathlib import Path
 
@@ -23,15 +22,16 @@ def preset(case: Case) -> fmu_build.Preset:
 
 def build(case: Case, dest: Path, fmi: str, wrapper: Path | None = None) -> Path:
     """``dest/<case>.fmu`` for FMI ``fmi`` ("2.0" or "3.0"); ``wrapper``: the compiled native
-    layer of that FMI version (compiled here if not given). The FMUs record this interpreter
-    as build/'s do (a C host on this machine needs no set-up; elsewhere the record names files
-    that do not exist and the FMU looks further, see native/pyembed.c)."""
+    layer of that FMI version (compiled here if not given). The tree is for other machines: its
+    FMUs are portable (no record of this machine's Python, checked to hold none of its paths), so
+    a C host finds its Python through RIGIDFMU_PYTHON or a python3 on PATH (native/pyembed.c)."""
     if fmi not in ("2.0", "3.0"):
         raise ValueError(f"FMI version {fmi!r}: there are 2.0 and 3.0")
-    record = fmu_build.python_record(sys.executable, tuple(fmu_build.requirement_names()))
     if fmi == "2.0":
-        return fmu_build.build_fmu(case.name, dest, wrapper, record, preset=preset(case))
-    return fmu_build.build_fmi3(case.name, dest, preset=preset(case), wrapper=wrapper, record=record)
+        fmu = fmu_build.build_fmu(case.name, dest, wrapper, None, preset=preset(case))
+    else:
+        fmu = fmu_build.build_fmi3(case.name, dest, preset=preset(case), wrapper=wrapper, record=None)
+    return fmu_build.check_portable(fmu)
 
 
 def build_all(jobs, fmi: str) -> list[Path]:

@@ -13,13 +13,9 @@ pythonfmu.
 """
 from __future__ import annotations
 
-import datetime
-import hashlib
 import math
 import operator
-import os
-import uuid
-from xml.etree.ElementTree import Element, SubElement, tostring
+from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
@@ -28,7 +24,7 @@ from pythonfmu.variables import Boolean, Integer, Real
 
 from .. import __version__
 from ..fmi.errors import FmuError
-from ..fmi.lifecycle import BUILD, TableLifecycle
+from ..fmi.lifecycle import TableLifecycle
 from ..fmi.table import UNITS, Var, expand
 from ..fmi.unforeseen import guard_class
 
@@ -59,8 +55,8 @@ class TableSlave(TableLifecycle, Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        # pythonfmu draws a uuid1 (time + this machine's MAC address) per object; the GUID is
-        # derived from the model description's content instead, in to_xml
+        # pythonfmu draws a uuid1 (time + this machine's MAC address) per object; the build
+        # writes a GUID derived from the model description's content instead (fmu_build.describe)
         self.guid = None
         self._initial_stale = True   # outputs not yet computed from the parameters set so far
         self._rows = {scalar: (var, idx) for var in self.VARIABLES for scalar, idx in expand(var)}
@@ -309,42 +305,10 @@ class TableSlave(TableLifecycle, Fmi2Slave):
             structure.remove(outputs)
         if len(initial) == 0:
             structure.remove(initial)
-        self._stamp(root)
         return root
 
     def _row(self, name: str) -> Var:
         return next(v for v in self.VARIABLES if v.name == name)
-
-    def _stamp(self, root: Element):
-        """GUID from the content, date from SOURCE_DATE_EPOCH: rebuilds give the same XML.
-
-        The GUID is a name-based UUID of the model description itself (without GUID and date)
-        and of the bundled package's name, which carries a hash of every source file: it
-        changes exactly when the FMU's interface or code does. generationDateAndTime is
-        optional in FMI 2.0; it is written only when SOURCE_DATE_EPOCH (the reproducible-
-        builds convention) says which date to write."""
-        attrib = dict(root.attrib)
-        attrib.pop("generationDateAndTime", None)
-        attrib["guid"] = ""
-        root.attrib.clear()
-        root.attrib.update(attrib)
-        digest = hashlib.sha256(BUILD.encode() + b"\0" + tostring(root, "UTF-8")).hexdigest()
-        self.guid = uuid.uuid5(uuid.NAMESPACE_URL, f"urn:rigidfmu:{digest}")
-        attrib["guid"] = str(self.guid)
-        epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
-        if epoch:
-            try:
-                date = datetime.datetime.fromtimestamp(int(epoch), datetime.timezone.utc)
-            except (ValueError, OverflowError, OSError):
-                raise ValueError(f"SOURCE_DATE_EPOCH = {epoch!r} is not a Unix time") from None
-            ordered = {}
-            for key, value in attrib.items():     # keep the date after generationTool
-                ordered[key] = value
-                if key == "generationTool":
-                    ordered["generationDateAndTime"] = date.isoformat(timespec="seconds")
-            attrib = ordered
-        root.attrib.clear()
-        root.attrib.update(attrib)
 
 
 # every method the native layer calls reports an exception the model did not foresee as
