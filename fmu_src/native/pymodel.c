@@ -2,6 +2,11 @@
  * pymodel.c -- the FMI-version-free half of the native layer, shared by
  * rigidfmu_fmi2.c and rigidfmu_fmi3.c. See pymodel.h.
  */
+/* strdup, strncasecmp & co. are POSIX, not ISO C: declared also when an importer compiles
+ * the FMU's sources with a strict -std=c99/c11 */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
 #include "pymodel.h"
 
 #include <limits.h>

@@ -28,6 +28,11 @@
  * destructor is registered, so the host may dlclose() us at any time; no
  * Python object points into this library.
  */
+/* strdup, strncasecmp & co. are POSIX, not ISO C: declared also when an importer compiles
+ * the FMU's sources with a strict -std=c99/c11 */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdlib.h>

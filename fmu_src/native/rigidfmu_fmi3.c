@@ -35,6 +35,11 @@
  * the host's logMessage whether or not debug logging is on; tracebacks and
  * the model's information messages only with it.
  */
+/* strdup, strncasecmp & co. are POSIX, not ISO C: declared also when an importer compiles
+ * the FMU's sources with a strict -std=c99/c11 */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
 #include <stdarg.h>
 #include <stdbool.h>
 #include <stdint.h>

@@ -73,6 +73,7 @@ def run_fmpy(root: Path, names=None, log=print) -> list:
             csv_path = out / f"{case.name}_out.csv"
             write_csv(csv_path, res["time"], columns_of(res), fmi, case.booleans)
             verdict = judge_file(csv_path, case)
+            verdict.path = csv_path.name      # the tree is handed out: no path of this machine
             (out / ("passed" if verdict.passed else "failed")).touch()
             (out / "ReadMe.md").write_text(
                 f"# {case.name} imported by FMPy {fmpy.__version__}\n\n"
