@@ -154,10 +154,11 @@ def _zip_date() -> tuple:
     return tuple(time.gmtime(build_epoch())[:6])
 
 
-def normalize_archive(fmu: Path, edit=None) -> None:
+def normalize_archive(fmu: Path, edit=None, date: tuple | None = None) -> None:
     """Rewrite the FMU reproducibly: modelDescription.xml first and the other members sorted by
-    name, one fixed timestamp, fixed permissions (0644, 0755 for binaries), no comments.
-    ``edit``: a function of {member: bytes} returning the members to write instead."""
+    name, one fixed timestamp (``date``, default the build's), fixed permissions (0644, 0755 for
+    binaries), no comments. ``edit``: a function of {member: bytes} returning the members to
+    write instead."""
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
         members = {i.filename: zin.read(i) for i in zin.infolist() if not i.is_dir()}
@@ -168,7 +169,7 @@ def normalize_archive(fmu: Path, edit=None) -> None:
     if bad:
         raise RuntimeError(f"{fmu}: unexpected archive members {bad}")
     order = sorted(members, key=lambda n: (n != "modelDescription.xml", n))
-    date = _zip_date()
+    date = _zip_date() if date is None else date
     tmp = fmu.with_name(f".{fmu.name}.{os.getpid()}.tmp")
     try:
         with zipfile.ZipFile(tmp, "w") as zout:
@@ -250,12 +251,15 @@ def own_members(fmu: Path, name: str, fmi: int, build: str) -> None:
 # --- FMUs for other machines: no path of this one ---------------------------------------------
 def portable_bytes(fmu: bytes) -> bytes:
     """The FMU ``fmu`` (its bytes) as a portable build (--portable) makes it: without the record of
-    this machine's Python (resources/rigidfmu_python.txt); every other member the same."""
+    this machine's Python (resources/rigidfmu_python.txt); every other member the same, with the
+    same timestamp."""
     with tempfile.TemporaryDirectory(prefix="rigidfmu_portable_") as tmp:
         path = Path(tmp) / "portable.fmu"
         path.write_bytes(fmu)
+        with zipfile.ZipFile(path) as z:
+            date = z.getinfo("modelDescription.xml").date_time
         normalize_archive(path, lambda members: {n: d for n, d in members.items()
-                                                 if n != f"resources/{RECORD_NAME}"})
+                                                 if n != f"resources/{RECORD_NAME}"}, date)
         return path.read_bytes()
 
 

@@ -16,6 +16,7 @@ import re
 import shutil
 import subprocess
 import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -181,6 +182,20 @@ def test_binary_built_from_the_fmus_sources_gives_the_same_outputs_bit_for_bit(
     for rebuilt in (by_fmpy, by_cc):
         assert (rebuilt / lib).read_bytes() != (shipped / lib).read_bytes()   # really rebuilt
         assert _simulate(rebuilt) == reference, rebuilt.name
+
+
+@pytest.mark.skipif(not (Path(sysconfig.get_paths()["include"]) / "Python.h").is_file(),
+                    reason="this Python has no headers")
+def test_the_shipped_api_table_is_checked_against_this_pythons_stable_abi(
+        fmi3_dir, tmp_path, monkeypatch):
+    """The FMU's sources/pyembed_api.h (CPython's functions the layer looks up at run time) passes
+    the build's check against the real Python.h (build_native.abi_check) as it is in the FMU."""
+    with zipfile.ZipFile(fmi3_dir / "Satellite.fmu") as z:
+        z.extractall(tmp_path, [n for n in z.namelist() if n.startswith("sources/")])
+    check = tmp_path / "sources" / build_native.ABI_CHECK.name     # includes the FMU's header
+    check.write_bytes(build_native.ABI_CHECK.read_bytes())
+    monkeypatch.setattr(build_native, "ABI_CHECK", check)
+    build_native.abi_check(sysconfig.get_paths()["include"])
 
 
 def test_the_cc_line_in_the_docs_is_the_one_tested():
