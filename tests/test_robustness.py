@@ -1031,7 +1031,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
                 data = z.read(info)
                 if name == "resources/rigidfmu_python.txt":
                     # the one member with this machine's paths, by design: the interpreter a C
-                    # host without Python starts (fmu_build.py --no-python-record leaves it out)
+                    # host without Python starts (fmu_build.py --portable leaves it out)
                     assert data == build_native.python_record(sys.executable, ("numpy",)), name
                     continue
                 for path in machine:

@@ -90,9 +90,11 @@ def readme(case: Case, fmi: str, measured: tuple | None) -> str:
         f"Experiment (`{case.name}_ref.opt`): {case.start:g} to {case.stop:g} s, communication "
         f"step {case.step:g} s, tolerance {case.tolerance:g} (for fmi2SetupExperiment / "
         f"fmi3EnterInitializationMode).", "",
-        "The FMU runs its model in Python inside the importing process: it needs a shared "
-        "libpython 3.11 or later and numpy (the project README, \"Using the FMUs from C hosts\", "
-        "says how a C host provides them).", "",
+        "The FMU runs its model in Python inside the importing process: it needs a CPython 3.10 "
+        "to 3.13 with its shared libpython and numpy. A host that has no Python of its own (a C "
+        "host) starts the one named by the environment variable `RIGIDFMU_PYTHON` "
+        "(`export RIGIDFMU_PYTHON=/path/to/bin/python`), else a `python3` on `PATH` that has numpy.",
+        "",
         "## The reference", "",
         f"`{case.name}_ref.csv` is not the output of a simulation: it is the closed form below, "
         f"evaluated at every communication point in double precision ({arrays}).", "",
