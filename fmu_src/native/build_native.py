@@ -143,10 +143,11 @@ def compile_wrapper(dest: Path, defines: dict[str, str] | None = None, fmi: int 
 # --- the native layer's sources inside the FMU ---------------------------------------------------
 # sources/ holds exactly what compile_wrapper compiles, so an importer builds the binary for a
 # platform we do not ship. The sources configure themselves (pyembed.c defines _GNU_SOURCE, the
-# FMI functions carry no prefix, nothing reads MODEL_IDENTIFIER): a generic compile of the .c
-# files against the FMI headers is enough.
+# others _POSIX_C_SOURCE; the FMI functions keep their standard names, which the standard headers
+# prefix if an importer defines FMI2/FMI3_FUNCTION_PREFIX; nothing reads MODEL_IDENTIFIER): a
+# generic compile of the .c files against the FMI headers is enough.
 HEADERS = [HERE / "pyembed.h", HERE / "pyembed_api.h", HERE / "pymodel.h"]
-LANGUAGE = "C11"                    # the sources use GNU C11 (CFLAGS' -std=gnu11)
+LANGUAGE = "C11"                    # built with -std=gnu11 (CFLAGS); -std=c11 compiles them too
 
 
 def source_files(fmi: int) -> list[str]:
@@ -162,8 +163,9 @@ def cc_line(fmi: int, model_identifier: str) -> str:
 
 
 def build_description(model_identifier: str) -> bytes:
-    """sources/buildDescription.xml of an FMI 3.0 FMU (FMI 3.0, section 2.5: the source files,
-    their language, and libdl, which only a glibc older than 2.34 needs as a library of its own)."""
+    """sources/buildDescription.xml of an FMI 3.0 FMU (the standard's build description): the
+    source files, their language, and libdl, which only a glibc older than 2.34 needs as a library
+    of its own."""
     files = "".join(f'      <SourceFile name="{name}"/>\n' for name in source_files(3))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n'
             '<fmiBuildDescription fmiVersion="3.0">\n'
