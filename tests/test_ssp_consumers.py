@@ -185,7 +185,8 @@ def test_container_in_fmpy_equals_cosim_jacobi(container, jacobi, plain_cube):
                     reason="Python was built without a shared libpython")
 def test_container_in_the_c_host_equals_cosim_jacobi(container, jacobi, plain_cube, tmp_path):
     """tests/c_host/fmu_run.c, a C master that knows nothing of Python or of containers, runs
-    the container FMU (its C binary, the nested Python FMUs) with no set-up."""
+    the container FMU (its C binary, the nested Python FMUs). The package's FMUs are portable
+    (no record of this machine's Python), so the host gets the one setting RIGIDFMU_PYTHON."""
     import subprocess
 
     from fmpy import read_model_description
@@ -200,7 +201,7 @@ def test_container_in_the_c_host_equals_cosim_jacobi(container, jacobi, plain_cu
     done = subprocess.run([str(exe), "--steps", str(N), "--h", repr(STEP), "--print", "all",
                            "--out", ",".join(str(vrs[n]) for n in names), str(fmu_dir)],
                           capture_output=True, text=True, timeout=120,
-                          env=host_env.host_process_env({}))
+                          env=host_env.host_process_env(host_env.environment()))
     assert done.returncode == 0, done.stderr[-2000:]
     rows = [[float.fromhex(x) for x in p[3:]] for p in map(str.split, done.stdout.splitlines())
             if p[:1] == ["out"]]
