@@ -27,7 +27,7 @@ from fmpy.cross_check import validate_result
 from fmpy.cross_check.validate_vendor_repo import validate_repo, validate_test_fmu
 from fmpy.util import read_ref_opt_file
 
-import fmu_build
+import fmu_archive
 
 from rigidfmu_crosscheck import accuracy
 from rigidfmu_crosscheck import references as ref
@@ -117,14 +117,14 @@ def test_tree_passes_fmpys_cross_check_checks(tree):
 def test_tree_holds_no_path_of_this_machine(tree):
     """The tree is for tool vendors: no file of it, no member of its FMUs names this machine's
     home, Python prefixes, venv, source tree or temporary folder (the tree's own folder either)."""
-    paths = [*fmu_build.machine_paths(), str(tree)]
+    paths = [*fmu_archive.machine_paths(), str(tree)]
     files = [f for f in sorted(tree.rglob("*")) if f.is_file()]
     assert sum(f.suffix == ".fmu" for f in files) == len(FMI) * len(CASES)
     for f in files:
         if f.suffix == ".fmu":
-            assert fmu_build.paths_in_archive(f, paths) == [], f
+            assert fmu_archive.paths_in_archive(f, paths) == [], f
             with zipfile.ZipFile(f) as z:
-                assert f"resources/{fmu_build.RECORD_NAME}" not in z.namelist(), f
+                assert f"resources/{fmu_archive.RECORD_NAME}" not in z.namelist(), f
         else:
             data = f.read_bytes()
             assert [p for p in paths if p.encode() in data] == [], f

@@ -26,7 +26,7 @@ import pytest
 from fmpy.model_description import read_build_description, read_model_description
 from fmpy.util import fmu_info
 
-import fmu_build
+import fmu_archive
 from fmu_run import built_once
 from system_packages import require_debian
 
@@ -100,13 +100,13 @@ def test_every_fmu_holds_only_what_runs(build_dir, fmi3_dir):
 
 
 def test_fmpy_info_names_the_tool_the_date_and_the_platforms(build_dir, fmi3_dir, tmp_path):
-    date = fmu_build.generation_date()
+    date = fmu_archive.generation_date()
     for k, (what, (_, data)) in enumerate(_fmus(build_dir, fmi3_dir).items()):
         path = tmp_path / f"{k}.fmu"
         path.write_bytes(data)
         info = dict(re.findall(r"^  (Generation Tool|Generation Date|Platforms) +(.+)$",
                                fmu_info(str(path)), re.M))
-        assert info["Generation Tool"] == fmu_build.generation_tool(), what
+        assert info["Generation Tool"] == fmu_archive.generation_tool(), what
         assert re.fullmatch(r"rigidfmu \d+\.\d+\.\d+\S*", info["Generation Tool"])
         assert info["Generation Date"] == date, what
         platforms = {p.strip() for p in info["Platforms"].split(",")}
@@ -212,20 +212,20 @@ def test_portable_build_is_the_default_build_without_the_record(build_dir, tmp_p
     proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--portable",
                            "--dest", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert fmu_build.machine_paths(), "no path to look for"
+    assert fmu_archive.machine_paths(), "no path to look for"
     for name in ("Satellite", "Spinner", "Detumbler"):
         default = build_dir / f"{name}.fmu"
-        assert {m for m, _ in fmu_build.paths_in_archive(default)} == {
+        assert {m for m, _ in fmu_archive.paths_in_archive(default)} == {
             f"resources/{build_native.RECORD_NAME}"}
         portable = tmp_path / f"{name}.fmu"
-        assert portable.read_bytes() == fmu_build.portable_bytes(default.read_bytes())
-        assert fmu_build.paths_in_archive(portable) == []
-    assert fmu_build.paths_in_archive(tmp_path / "Detumble.ssp") == []
-    assert fmu_build.paths_in_archive(build_dir / "Detumble.ssp") == []
+        assert portable.read_bytes() == fmu_archive.portable_bytes(default.read_bytes())
+        assert fmu_archive.paths_in_archive(portable) == []
+    assert fmu_archive.paths_in_archive(tmp_path / "Detumble.ssp") == []
+    assert fmu_archive.paths_in_archive(build_dir / "Detumble.ssp") == []
 
 
 def test_a_portable_fmu_that_names_this_machine_fails_the_build(build_dir, tmp_path):
     leaky = tmp_path / "Satellite.fmu"
     shutil.copy(build_dir / "Satellite.fmu", leaky)             # with its record
-    with pytest.raises(fmu_build.MachinePathError, match="resources/rigidfmu_python.txt: /"):
-        fmu_build.check_portable(leaky)
+    with pytest.raises(fmu_archive.MachinePathError, match="resources/rigidfmu_python.txt: /"):
+        fmu_archive.check_portable(leaky)

@@ -1003,7 +1003,7 @@ def test_same_inputs_give_bit_identical_outputs_run_after_run_and_process_after_
 
 sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
 import build_native  # noqa: E402
-import fmu_build  # noqa: E402
+import fmu_archive  # noqa: E402
 
 ALLOWED_MEMBERS = [r"modelDescription\.xml", r"binaries/linux64/(Satellite|Spinner)\.so",
                    r"sources/(pyembed|pymodel|rigidfmu_fmi2)\.c", r"sources/(pyembed|pyembed_api|pymodel)\.h",
@@ -1042,7 +1042,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
             xml = z.read("modelDescription.xml").decode()
         guid = re.search(r'guid="([^"]+)"', xml).group(1)
         assert re.fullmatch(r"[0-9a-f]{8}-[0-9a-f]{4}-5[0-9a-f]{3}-[89ab][0-9a-f]{3}-[0-9a-f]{12}", guid)
-        assert f' generationDateAndTime="{fmu_build.generation_date()}"' in xml
+        assert f' generationDateAndTime="{fmu_archive.generation_date()}"' in xml
 
 
 def _build(dest, env_extra=None):
@@ -1069,7 +1069,7 @@ def test_rebuilding_gives_the_same_archives(tmp_path):
     c = _build(tmp_path / "c", {"SOURCE_DATE_EPOCH": "1700000000"})
     commit = subprocess.run(["git", "-C", str(ROOT), "log", "-1", "--format=%ct"],
                             capture_output=True, text=True)
-    epoch = int(commit.stdout) if commit.returncode == 0 else fmu_build.FALLBACK_EPOCH
+    epoch = int(commit.stdout) if commit.returncode == 0 else fmu_archive.FALLBACK_EPOCH
     default = time.gmtime(epoch)
     date = time.strftime("%Y-%m-%dT%H:%M:%SZ", default)
     for name in ("Satellite.fmu", "Spinner.fmu"):

@@ -20,7 +20,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd
 
-import fmu_build
+import fmu_archive
 
 from rigidfmu_scenarios.coupling import cosim, libcosim_run, ssp
 from libcosim_cases import assert_matches_jacobi, columns
@@ -66,9 +66,9 @@ def test_build_writes_the_package(build_dir, package, tmp_path):
         assert z.namelist() == [ssp.SSD_NAME, "resources/Detumbler.fmu", "resources/Satellite.fmu"]
         for name in ("Satellite", "Detumbler"):        # the FMUs the build made, portable
             fmu = z.read(f"resources/{name}.fmu")
-            assert fmu == fmu_build.portable_bytes((build_dir / f"{name}.fmu").read_bytes())
-            assert fmu_build.paths_in_archive(io.BytesIO(fmu)) == []
-    assert fmu_build.paths_in_archive(package) == []     # no path of this machine, nested ones too
+            assert fmu == fmu_archive.portable_bytes((build_dir / f"{name}.fmu").read_bytes())
+            assert fmu_archive.paths_in_archive(io.BytesIO(fmu)) == []
+    assert fmu_archive.paths_in_archive(package) == []     # no path of this machine, nested ones too
     again = ssp.write_ssp(build_dir / "Satellite.fmu", build_dir / "Detumbler.fmu",
                           tmp_path / "Detumble.ssp")
     assert again.read_bytes() == package.read_bytes()            # reproducible

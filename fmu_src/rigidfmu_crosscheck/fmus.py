@@ -8,6 +8,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+import fmu_archive
 import fmu_build
 
 from .cases import Case
@@ -31,7 +32,7 @@ def build(case: Case, dest: Path, fmi: str, wrapper: Path | None = None) -> Path
         fmu = fmu_build.build_fmu(case.name, dest, wrapper, None, preset=preset(case))
     else:
         fmu = fmu_build.build_fmi3(case.name, dest, preset=preset(case), wrapper=wrapper, record=None)
-    return fmu_build.check_portable(fmu)
+    return fmu_archive.check_portable(fmu)
 
 
 def build_all(jobs, fmi: str) -> list[Path]:
