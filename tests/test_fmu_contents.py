@@ -206,15 +206,17 @@ def test_the_cc_line_in_the_docs_is_the_one_tested():
 
 # --- FMUs for other machines ------------------------------------------------------------------
 
-def test_portable_build_is_the_default_build_without_the_record(build_dir, tmp_path):
+def test_portable_build_is_the_default_build_without_the_record(build_dir, fmi3_dir, tmp_path):
     """``rigidfmu-build --portable``: no path of this machine in any member (the default build's
     only machine-specific member is the record of its Python, resources/rigidfmu_python.txt)."""
-    proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--portable",
-                           "--dest", str(tmp_path)], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    for fmi3 in ([], ["--fmi3"]):
+        proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--portable",
+                               *fmi3, "--dest", str(tmp_path)], capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr
     assert fmu_archive.machine_paths(), "no path to look for"
-    for name in ("Satellite", "Spinner", "Detumbler"):
-        default = build_dir / f"{name}.fmu"
+    for name in ("Satellite", "Spinner", "Detumbler", "fmi3/Satellite", "fmi3/Spinner"):
+        default = (build_dir if "/" not in name else fmi3_dir.parent) / f"{name}.fmu"
         assert {m for m, _ in fmu_archive.paths_in_archive(default)} == {
             f"resources/{build_native.RECORD_NAME}"}
         portable = tmp_path / f"{name}.fmu"
