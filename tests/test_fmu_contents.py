@@ -44,6 +44,8 @@ RESOURCES = [r"resources/slavemodule\.txt", r"resources/requirements\.txt",
              r"resources/[a-z]+(_fmi3)?_[0-9a-f]{12}\.py",          # the generated entry module
              r"resources/rigidfmu_[0-9a-f]{12}/([a-z0-9_]+/)*[a-z0-9_]+\.py"]
 RUNTIME = {2: r"resources/pythonfmu/[a-z0-9_]+\.py", 3: r"resources/pythonfmu3/[a-z0-9_]+\.py"}
+DOCUMENTATION = {2: [r"documentation/index\.html", r"model\.png"],      # the page and the icon
+                 3: [r"documentation/index\.html", r"terminalsAndIcons/icon\.png"]}
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +95,7 @@ def test_every_fmu_holds_only_what_runs(build_dir, fmi3_dir):
                     platforms.add(platform)
                 elif not name.startswith("sources/"):
                     assert name == "modelDescription.xml" or any(
-                        re.fullmatch(p, name) for p in (*RESOURCES, RUNTIME[fmi])), (what, name)
+                        re.fullmatch(p, name) for p in (*RESOURCES, RUNTIME[fmi], *DOCUMENTATION[fmi])), (what, name)
             assert NATIVE_PLATFORM[fmi] in platforms, what
             for name, content in build_native.source_members(fmi, model).items():
                 assert z.read(name) == content, (what, name)      # the sources we compile
