@@ -60,6 +60,7 @@ import hashlib
 import logging
 import math
 import re
+import signal
 import sys
 import time
 import uuid
@@ -74,34 +75,52 @@ from scenarios.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, ra
 from scenarios.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
                                      measure_runner_overhead, measure_speedup, satellite_sample,
                                      spinner_grid)
-from scenarios.sweep_worker import (Limits, Payload, deliver, make_payload, run_batch,  # noqa: F401
-                                    size_text, sources_zip, worker_stats)
+from scenarios.sweep_journal import Journal, JournalMismatch, identity, journal_path
+from scenarios.sweep_outcome import CANNOT_RUN, INCOMPLETE, CannotRun, Incomplete, Tally
+from scenarios.sweep_worker import (LOAD_TIMEOUT, Limits, Payload, deliver, make_payload, probe,  # noqa: F401
+                                    run_batch, size_text, sources_zip, worker_stats)
 
 HERE = Path(__file__).resolve().parent
 
 
 
 class _Progress:
-    """A run counter on stderr: rewritten in place on a terminal, a line per 10 % otherwise."""
+    """Runs done, rate and time left on stderr: rewritten in place on a terminal, a line per
+    10 % otherwise."""
 
-    def __init__(self, total: int, enabled: bool, label: str):
+    def __init__(self, total: int, enabled: bool, label: str, resumed: int = 0):
         self.total, self.enabled, self.label = total, enabled, label
-        self.done = self.errors = 0
+        self.done = self.resumed = resumed
+        self.tally = Tally()
         self.t0 = time.perf_counter()
         self._last = 0.0
         self._tty = sys.stderr.isatty()
         self._step = max(1, math.ceil(total / 10))
 
+    def start(self) -> None:
+        """The runs start now (the rate counts from here)."""
+        self.t0 = time.perf_counter()
+
+    def say(self, text: str) -> None:
+        if self.enabled:
+            sys.stderr.write(f"{self.label}: {text}\n")
+            sys.stderr.flush()
+
     def add(self, rows: list[dict]):
         before = self.done
         self.done += len(rows)
-        self.errors += sum(r["status"] != "ok" for r in rows)
+        self.tally.add(rows)
         if not self.enabled:
             return
         now = time.perf_counter()
         final = self.done == self.total
-        text = (f"{self.label}: {self.done}/{self.total} runs, {self.errors} errors,"
-                f" {now - self.t0:.1f} s")
+        new, elapsed = self.done - self.resumed, now - self.t0
+        rate = new / elapsed if elapsed > 0 else 0.0
+        left = f", {_duration((self.total - self.done) / rate)} left" if rate > 0 and not final else ""
+        t = self.tally
+        refused = f", {t.refused} refused" if t.refused else ""
+        text = (f"{self.label}: {self.done}/{self.total} runs, {t.failed} failed{refused}, {rate:.3g} runs/s,"
+                f" {elapsed:.1f} s{left}")
         if self._tty and (now - self._last > 0.2 or final):
             self._last = now
             sys.stderr.write("\r" + text + ("\n" if final else ""))
@@ -110,9 +129,9 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _batches(sweep: Sweep, batch_size: int) -> list[list[tuple[int, dict]]]:
-    items = list(enumerate(sweep.points))
-    return [items[i:i + batch_size] for i in range(0, len(items), batch_size)]
+def _duration(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s} s" if s < 60 else f"{s // 60} min {s % 60} s" if s < 3600 else f"{s // 3600} h {s % 3600 // 60} min"
 
 
 def _assemble(sweep: Sweep, rows: Iterable[dict]):
@@ -139,6 +158,7 @@ def _failed_batch_rows(sweep: Sweep, batch, exc) -> list[dict]:
 def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None, client=None,
               serial: bool = False, batch_size: int = 1, retries: int = 2, progress: bool = True,
               run_timeout: float | None = Limits.run_timeout, run_memory: int | None = Limits.run_memory,
+              journal=None, fresh: bool = False, in_flight: int | None = None,
               task: Callable = run_batch):
     """Run every point of the sweep; returns the table (pandas DataFrame), one row per run,
     sorted by run index.
@@ -151,27 +171,87 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
     and the FMU shipped with the tasks, so the table is the same bit for bit.
 
     Limits per run (None: none): ``run_timeout`` wall-clock seconds, ``run_memory`` bytes of
-    address space; a run that exceeds one is an error row naming the limit and is not retried.
+    address space, never more than the hard RLIMIT_AS inherited where the runs execute (said
+    once, before the runs, with a runner started there and the FMU loaded: CannotRun if that
+    fails); a run that exceeds one is an error row naming the limit and is not retried.
     ``batch_size`` points per task (1: finest retry granularity; larger for very short runs);
-    ``retries`` reruns of a task that raised (worker deaths are rescheduled by the scheduler,
-    up to its ``distributed.scheduler.allowed-failures``; a task that still fails becomes error
-    rows).  ``task`` is the function run on the workers (tests wrap it to inject faults).
+    at most ``in_flight`` tasks are submitted at a time (default: 4 per worker thread, at least
+    16), so the client's memory does not grow with the sweep; ``retries`` reruns of a task that
+    raised (worker deaths are rescheduled by the scheduler, up to its
+    ``distributed.scheduler.allowed-failures``; a task that still fails becomes error rows).
+
+    ``journal``: a path (sweep_journal): every row is appended there as it arrives, the runs it
+    already holds are not run again (a journal of another sweep raises CannotRun; ``fresh``
+    starts it over), and the table is read back from it. A scheduler lost mid-sweep, or an
+    interrupt, raises Incomplete (the journal keeps the rows). ``task`` is the function run on
+    the workers (tests wrap it to inject faults).
     """
     check_sweep(sweep)
     payload = make_payload(sweep.fmu)
     limits = Limits(None if run_timeout is None else float(run_timeout),
                     None if run_memory is None else int(run_memory))
-    batches = _batches(sweep, max(1, int(batch_size)))
-    prog = _Progress(len(sweep), progress, f"sweep {Path(sweep.fmu).name}")
+    label = f"sweep {Path(sweep.fmu).name}"
     rows: list[dict] = []
-    if serial:
-        for b in batches:
-            r = task(payload, sweep.spec, b, limits)
-            prog.add(r)
-            rows.extend(r)
-        return _assemble(sweep, rows)
+    j = None
+    if journal is not None:
+        ident = identity(sweep, payload.fmu_name, payload.fmu_digest, payload.sources_digest)
+        try:
+            j = Journal(journal, ident, fresh=fresh)
+        except JournalMismatch as exc:
+            raise CannotRun(str(exc)) from None
+    try:
+        todo = [(i, p) for i, p in enumerate(sweep.points) if j is None or i not in j.done]
+        size = max(1, int(batch_size))
+        batches = [todo[i:i + size] for i in range(0, len(todo), size)]
+        prog = _Progress(len(sweep), progress, label, resumed=len(sweep) - len(todo))
+        if j is not None and j.resumed:
+            prog.say(f"resuming: {j.resumed} of {len(sweep)} runs are in {j.path}"
+                     + (f" (a torn last line of {j.dropped} bytes dropped)" if j.dropped else ""))
 
-    from distributed import Client, as_completed
+        def sink(r: list[dict]) -> None:
+            if j is not None:
+                j.append(r)
+            else:
+                rows.extend(r)
+            prog.add(r)
+
+        if batches:
+            try:
+                if serial:
+                    _say_limits(prog, [probe(payload, limits)], sweep)
+                    prog.start()
+                    for b in batches:
+                        sink(task(payload, sweep.spec, b, limits))
+                else:
+                    _run_on_dask(sweep, payload, limits, batches, sink, prog, n_workers=n_workers,
+                                 scheduler=scheduler, client=client, retries=retries,
+                                 in_flight=in_flight, task=task)
+            except KeyboardInterrupt:
+                raise Incomplete(f"interrupted after {prog.done} of {len(sweep)} runs") from None
+    except Incomplete as exc:
+        kept = f"; the {prog.done} rows are in {j.path}: the same command resumes" if j is not None else ""
+        raise Incomplete(f"{exc}{kept}") from None
+    finally:
+        if j is not None:
+            j.close()
+    return _assemble(sweep, rows if j is None else j.rows())
+
+
+def _say_limits(prog: _Progress, probes: list[dict], sweep: Sweep) -> None:
+    """The run memory where the runs execute, said once; CannotRun where they cannot execute."""
+    notes: dict[str, list[str]] = {}
+    for p in probes:
+        where = f"{p['host']} (process {p['pid']})"
+        if p["error"] is not None:
+            raise CannotRun(f"cannot run {Path(sweep.fmu).name} on {where}: {p['error']}")
+        notes.setdefault(p["note"], []).append(where)
+    for note, where in notes.items():
+        prog.say(note if len(notes) == 1 else f"{note} on {', '.join(where)}")
+
+
+def _run_on_dask(sweep, payload, limits, batches, sink, prog, *, n_workers, scheduler, client,
+                 retries, in_flight, task) -> None:
+    from distributed import Client, as_completed, wait
     with contextlib.ExitStack() as stack:
         if client is None:
             if scheduler is not None:
@@ -180,26 +260,73 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
             else:
                 cluster = stack.enter_context(local_cluster(n_workers))
                 client = stack.enter_context(Client(cluster))
+                client.wait_for_workers(n_workers, timeout=120)
         nonce = uuid.uuid4().hex[:12]  # fresh keys per call: never reuse another call's results
         # the payload as a task's result, not scattered data: the scheduler keeps its definition
         # and computes it again if every worker holding it died (sweep_worker's docstring)
         shipped = client.submit(deliver, payload, key=f"sweep-payload-{nonce}", pure=False)
-        n = len(batches)
-        futs = client.map(task, [shipped] * n, [sweep.spec] * n, batches, [limits] * n,
-                          key=[f"sweep-{nonce}-{k}" for k in range(n)], retries=retries, pure=True)
-        batch_of = {f.key: b for f, b in zip(futs, batches)}
-        for f in as_completed(futs):
-            b = batch_of[f.key]
+        workers = list(client.scheduler_info()["workers"])
+        probes = [client.submit(probe, shipped, limits, workers=[w], allow_other_workers=False, pure=False,
+                                key=f"sweep-probe-{nonce}-{k}") for k, w in enumerate(workers)]
+        done, _ = wait(probes, timeout=LOAD_TIMEOUT + 30)
+        _lost_if_cancelled(probes)
+        _say_limits(prog, [f.result() for f in probes if f in done and f.status == "finished"], sweep)
+        for f in probes:
+            f.release()
+        prog.start()
+
+        def window() -> int:
+            return in_flight or max(16, 4 * sum(client.nthreads().values()))
+        pending = iter(batches)
+        batch_of: dict[str, list] = {}
+        futures = as_completed()
+
+        def submit(k: int) -> None:
+            for _ in range(k):
+                b = next(pending, None)
+                if b is None:
+                    return
+                f = client.submit(task, shipped, sweep.spec, b, limits, key=f"sweep-{nonce}-{b[0][0]}",
+                                  retries=retries, pure=False)
+                batch_of[f.key] = b
+                futures.add(f)
+        submit(window())
+        checked = time.monotonic()
+        for f in futures:
+            b = batch_of.pop(f.key)
             # result(), not the status: a result that finished on a worker which then died is
             # "lost" and Dask recomputes it; result() waits for that and raises a real failure
             try:
                 r = f.result()
             except Exception as exc:
+                if _cancelled(exc) or client.status != "running":
+                    # the client's own reconnection attempts and their tracebacks say nothing more
+                    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+                    raise Incomplete(f"the connection to the scheduler was lost after {prog.done} of"
+                                     f" {len(sweep)} runs") from None
                 r = _failed_batch_rows(sweep, b, exc)
-            prog.add(r)
-            rows.extend(r)
             f.release()
-        return _assemble(sweep, rows)
+            sink(r)
+            if time.monotonic() - checked > 5:  # workers come and go: the window follows them
+                checked = time.monotonic()
+                submit(window() - len(batch_of))
+            else:
+                submit(1)
+        with contextlib.suppress(Exception):
+            client.cancel([shipped])
+
+
+def _cancelled(exc: BaseException) -> bool:
+    """A future the client cancelled itself: it lost its scheduler (this module cancels none)."""
+    import asyncio
+    import concurrent.futures
+    return isinstance(exc, (asyncio.CancelledError, concurrent.futures.CancelledError))
+
+
+def _lost_if_cancelled(futures) -> None:
+    if any(f.status == "cancelled" for f in futures):
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        raise Incomplete("the scheduler was lost before the runs started")
 
 
 @contextlib.contextmanager
@@ -219,7 +346,8 @@ def local_cluster(n_workers: int = 2, **kw):
 
 # what a Dask worker imports to run the task (scenarios.sweep_worker.run_batch; the runner
 # process it starts gets its own sources with the task)
-WORKER_MODULES = ("__init__", "analysis", "sweep_spec", "sweep_reduce", "sweep_runner", "sweep_worker")
+WORKER_MODULES = ("__init__", "analysis", "sweep_spec", "sweep_reduce", "sweep_limits", "sweep_runner",
+                  "sweep_worker")
 
 
 def _upload_modules(client) -> None:
@@ -252,12 +380,15 @@ def _upload_modules(client) -> None:
 
 
 def write_table(df, stem) -> tuple[Path, Path]:
-    """stem.csv and stem.parquet."""
+    """stem.csv and stem.parquet, each written to a temporary file and renamed over the old one:
+    a reader (or a kill) never sees half a table."""
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     csv, pq = stem.with_suffix(".csv"), stem.with_suffix(".parquet")
-    df.to_csv(csv, index=False)
-    df.to_parquet(pq, index=False)
+    for path, write in ((csv, df.to_csv), (pq, df.to_parquet)):
+        tmp = path.with_name(path.name + ".part")
+        write(tmp, index=False)
+        tmp.replace(path)
     return csv, pq
 
 
@@ -295,7 +426,7 @@ def _assignments(items: list[str] | None, parse) -> dict:
     for item in items or []:
         name, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"expected NAME=VALUES, got {item!r}")
+            raise CannotRun(f"expected NAME=VALUES, got {item!r}")
         out[name.strip()] = parse(value)
     return out
 
@@ -303,7 +434,41 @@ def _assignments(items: list[str] | None, parse) -> dict:
 def _where(args) -> dict:
     return dict(n_workers=args.workers, scheduler=args.scheduler, serial=args.serial,
                 batch_size=args.batch_size, progress=not args.quiet, retries=args.retries,
-                run_timeout=args.run_timeout, run_memory=args.run_memory)
+                run_timeout=args.run_timeout, run_memory=args.run_memory, fresh=args.fresh)
+
+
+def _journal(args, stem: Path) -> Path:
+    j = journal_path(stem)
+    if args.resume and not args.fresh and not j.exists():
+        raise CannotRun(f"nothing to resume: there is no {j}")
+    return j
+
+
+def _finish(df, stem: Path, plot: bool = True) -> int:
+    """Write the table (and the plot), say what the rows add up to; the exit status."""
+    from scenarios import sweep_plots
+    for f in write_table(df, stem):
+        print(f"wrote {f}")
+    png = sweep_plots.plot_table(df, stem.with_suffix(".png")) if plot else None
+    if png:
+        print(f"wrote {png}")
+    tally = Tally(df.to_dict("records"))
+    status = tally.exit_status()
+    print(f"sweep {stem.name}: {tally.summary()}", file=sys.stderr if status else sys.stdout)
+    return status
+
+
+EPILOG = """\
+exit status:
+  0  every row is ok or the FMU's own refusal of its point (status "refused"), at least one ok
+  1  some run failed for another reason (a limit, a runner that died, ...), or no row is ok
+  2  the sweep could not start (options, spec, a limit that cannot be applied, a journal of
+     another sweep); nothing was run
+  3  stopped before every run had a row (scheduler lost, interrupted): the same command resumes
+
+Every row reaches STEM.journal.jsonl as it arrives; the same command again runs only the runs
+that are missing (--fresh: start over). See docs/parameter-studies.md.
+"""
 
 
 def _seconds(text: str) -> float | None:
@@ -332,25 +497,36 @@ def _size(text: str) -> int | None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="sweep.py", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="sweep.py", description=__doc__.splitlines()[0], epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     def where(q):
-        q.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (2)")
-        q.add_argument("--scheduler", help="address of an existing Dask scheduler, tcp://host:8786")
-        q.add_argument("--serial", action="store_true",
+        g = q.add_argument_group("where the runs execute")
+        g.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (2)")
+        g.add_argument("--scheduler", help="address of an existing Dask scheduler, tcp://host:8786")
+        g.add_argument("--serial", action="store_true",
                        help="no Dask: the runs in one runner process started from this one")
-        q.add_argument("--batch-size", type=int, default=1, help="runs per Dask task (1)")
-        q.add_argument("--quiet", action="store_true", help="no progress counter on stderr")
-        q.add_argument("--run-timeout", type=_seconds, default=Limits.run_timeout, metavar="SECONDS",
-                       help=f"wall-clock limit per run, then an error row (default {Limits.run_timeout:g}; 0: none)")
-        q.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
-                       help="address-space limit of the process a run executes in, then an error row"
-                            f" (default {size_text(Limits.run_memory)}; 0: none)")
-        q.add_argument("--retries", type=int, default=2,
+        g.add_argument("--batch-size", type=int, default=1, help="runs per Dask task (1)")
+        g.add_argument("--retries", type=int, default=2,
                        help="reruns of a task that raised (2); a worker's death is retried by the scheduler")
+        g.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        g = q.add_argument_group("limits per run (a run past one is an error row, not retried)")
+        g.add_argument("--run-timeout", type=_seconds, default=Limits.run_timeout, metavar="SECONDS",
+                       help=f"wall-clock limit (default {Limits.run_timeout:g}; 0: none)")
+        g.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
+                       help="address-space limit (RLIMIT_AS) of the process a run executes in, never above"
+                            f" the inherited hard limit there (default {size_text(Limits.run_memory)}; 0: none)")
+        g = q.add_argument_group("resuming (rows are journaled to STEM.journal.jsonl as they arrive)")
+        g.add_argument("--resume", action="store_true",
+                       help="require a journal to resume (the default resumes one if it is there)")
+        g.add_argument("--fresh", action="store_true", help="discard the journal and run everything")
 
-    r = sub.add_parser("run", help="one sweep: a grid or a random sample")
+    def parser(name, help, **kw):
+        return sub.add_parser(name, help=help, description=help, epilog=EPILOG,
+                              formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
+
+    r = parser("run", "one sweep: a grid or a random sample")
     r.add_argument("fmu", type=Path)
     r.add_argument("--grid", action="append", metavar="NAME=V1,V2|START:STOP:NUM")
     r.add_argument("--random", action="append",
@@ -365,10 +541,11 @@ def main(argv=None) -> int:
     r.add_argument("--reduce", action="append", metavar="SPEC",
                    help="nutation | initial|final|min|max|mean|drift|period(VAR); repeatable")
     r.add_argument("--engine", choices=("lowlevel", "simulate_fmu"), default="lowlevel")
-    r.add_argument("--out", type=Path, required=True, help="output stem: writes STEM.csv/.parquet")
+    r.add_argument("--out", type=Path, required=True,
+                   help="output stem: writes STEM.csv/.parquet (and .png), journals STEM.journal.jsonl")
     where(r)
 
-    s = sub.add_parser("studies", help="the spinner grid and the satellite sample, tables and plot")
+    s = parser("studies", "the spinner grid and the satellite sample, tables and plot")
     s.add_argument("--fmu-dir", type=Path, default=HERE.parent / "build")
     s.add_argument("--out", type=Path, default=HERE.parent / "results")
     s.add_argument("--samples", type=int, default=64)
@@ -384,38 +561,48 @@ def main(argv=None) -> int:
     b.add_argument("--runs", type=int, default=32)
 
     args = p.parse_args(argv)
+    # SIGTERM (a batch system's walltime, a kill) ends the sweep as Ctrl-C does: rows kept, status 3
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        return _command(p, args)
+    except CannotRun as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return CANNOT_RUN
+    except Incomplete as exc:
+        print(f"sweep: incomplete: {exc}", file=sys.stderr)
+        return INCOMPLETE
+
+
+def _command(p, args) -> int:
     from scenarios import sweep_plots
     if args.cmd == "run":
-        grid = _assignments(args.grid, _values)
-        dist = _assignments(args.random, _distribution)
-        if bool(grid) == bool(dist):
-            raise SystemExit("give either --grid or --random options")
-        fixed = _assignments(args.set, _number)
-        kw = dict(start_time=args.start_time, tolerance=args.tolerance, fixed=fixed, engine=args.engine)
-        reductions = args.reduce or ["final(" + (_first_output(args.fmu)) + ")"]
-        sw = (grid_sweep(args.fmu, grid, args.stop_time, args.output_interval, reductions, **kw) if grid
-              else random_sweep(args.fmu, dist, args.samples, args.seed, args.stop_time,
-                                args.output_interval, reductions, **kw))
-        df = run_sweep(sw, **_where(args))
-        for f in write_table(df, args.out):
-            print(f"wrote {f}")
-        png = sweep_plots.plot_table(df, args.out.with_suffix(".png"))
-        if png:
-            print(f"wrote {png}")
-        print(f"{(df.status == 'ok').sum()} ok, {(df.status != 'ok').sum()} errors")
-        return 0
+        if bool(args.grid) == bool(args.random):
+            p.error("give either --grid or --random options")
+        try:
+            grid = _assignments(args.grid, _values)
+            dist = _assignments(args.random, _distribution)
+            fixed = _assignments(args.set, _number)
+            kw = dict(start_time=args.start_time, tolerance=args.tolerance, fixed=fixed, engine=args.engine)
+            reductions = args.reduce or ["final(" + (_first_output(args.fmu)) + ")"]
+            sw = (grid_sweep(args.fmu, grid, args.stop_time, args.output_interval, reductions, **kw) if grid
+                  else random_sweep(args.fmu, dist, args.samples, args.seed, args.stop_time,
+                                    args.output_interval, reductions, **kw))
+            check_sweep(sw)
+        except (ValueError, OSError) as exc:
+            raise CannotRun(str(exc)) from None
+        return _finish(run_sweep(sw, **_where(args), journal=_journal(args, args.out)), args.out)
     if args.cmd == "studies":
-        tables = {}
+        tables, status = {}, 0
         for name, sw in (("spinner_grid", spinner_grid(args.fmu_dir / "Spinner.fmu")),
                          ("satellite_sample", satellite_sample(args.fmu_dir / "Satellite.fmu",
                                                                n=args.samples))):
-            tables[name] = run_sweep(sw, **_where(args))
-            for f in write_table(tables[name], args.out / name):
-                print(f"wrote {f}")
+            stem = args.out / name
+            tables[name] = run_sweep(sw, **_where(args), journal=_journal(args, stem))
+            status = max(status, _finish(tables[name], stem, plot=False))
         png = sweep_plots.plot_studies(tables["spinner_grid"], tables["satellite_sample"],
                                        args.out / "sweep_studies.png")
         print(f"wrote {png}")
-        return 0
+        return status
     if args.cmd == "plot":
         import pandas as pd
 

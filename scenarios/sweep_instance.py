@@ -49,6 +49,14 @@ def _scratch() -> str:
     return d
 
 
+def refusal_status(exc: BaseException) -> str:
+    """'refused' when the FMU itself refused the point (an FMI call answered fmi2Discard or
+    fmi2Error: bad values, a state it will not integrate), 'error' for anything else (fmi2Fatal,
+    an exception of the host or of a reduction)."""
+    return "refused" if type(exc).__name__ == "FMICallException" and getattr(exc, "status", None) in (2, 3) \
+        else "error"
+
+
 class _Instance:
     """An extracted, instantiated FMU (harness.Fmu) with its log; ``run`` does one sweep point."""
 
@@ -148,7 +156,7 @@ class _Instance:
             row.update(dict.fromkeys(reduction_columns(spec.reductions), math.nan))
             msg = str(exc) if type(exc).__name__ == "FMICallException" else f"{type(exc).__name__}: {exc}"
             fmu_msg = self.log.text(3, sep="; ")  # fmi2Error and worse: the FMU says why
-            row.update(status="error", error=f"{msg.rstrip('.')}: {fmu_msg}" if fmu_msg else msg)
+            row.update(status=refusal_status(exc), error=f"{msg.rstrip('.')}: {fmu_msg}" if fmu_msg else msg)
         row["warnings"] = self.log.text(1, 2, sep="; ")
         _STATS["runs"] += 1
         _STATS["run_wall_s"] += time.perf_counter() - wall

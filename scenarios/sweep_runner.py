@@ -27,6 +27,8 @@ import sys
 import threading
 import time
 
+from scenarios.sweep_limits import LimitError, apply_memory, size_text  # noqa: F401 - size_text re-exported
+
 _HEADER = struct.Struct(">Q")
 
 
@@ -62,14 +64,6 @@ def recv(fd: int, deadline: float | None = None):
 
 
 # --- memory ------------------------------------------------------------------------------------
-
-def size_text(n: int) -> str:
-    """2147483648 -> '2 GiB', 536870912 -> '512 MiB', 1610612736 -> '1.5 GiB'."""
-    for unit, shift in (("GiB", 30), ("MiB", 20), ("KiB", 10)):
-        if n >= 1 << shift:
-            return f"{n / (1 << shift):.4g} {unit}"
-    return f"{n} B"
-
 
 def _vm_peak() -> int:
     """This process's largest address space so far (Linux /proc; 0 elsewhere)."""
@@ -108,22 +102,33 @@ def _exit_with_parent() -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="sweep_runner")
     ap.add_argument("--memory", type=int, default=0, help="RLIMIT_AS in bytes (0: none)")
+    ap.add_argument("--memory-source", default="--run-memory",
+                    help="where the limit comes from, for the messages (--run-memory, the inherited limit)")
     ap.add_argument("--scratch", help="folder for the extracted FMUs")
     args = ap.parse_args(argv)
-    if args.memory:
-        try:
-            import resource
-        except ImportError:  # not POSIX: the limit cannot be set here, say so once
-            print(f"sweep_runner: no RLIMIT_AS here, the {size_text(args.memory)} limit is not enforced",
-                  file=sys.stderr)
-        else:
-            resource.setrlimit(resource.RLIMIT_AS, (args.memory, args.memory))
     _exit_with_parent()
     replies = os.dup(1)
     os.dup2(2, 1)
-
-    from scenarios import sweep_instance
-    from scenarios.sweep_reduce import failed_row
+    # the limit first, before anything is imported; what fails here is said in reply to the
+    # first request (always a load), and the process ends
+    setup_error = None
+    try:
+        apply_memory(args.memory)
+        from scenarios import sweep_instance
+        from scenarios.sweep_reduce import failed_row
+    except LimitError as exc:
+        setup_error = str(exc)
+    except BaseException as exc:  # noqa: B036 - e.g. MemoryError importing numpy under the limit
+        setup_error = (f"the runner cannot start under the {size_text(args.memory)} address-space limit"
+                       f" ({args.memory_source}): {type(exc).__name__}: {exc}" if args.memory
+                       else f"the runner cannot start: {type(exc).__name__}: {exc}")
+    if setup_error is not None:
+        try:
+            recv(0)
+            send(replies, ("error", setup_error))
+        except (EOFError, OSError):
+            pass
+        return 3
     sweep_instance.SCRATCH_BASE = args.scratch
     instances: dict[str, sweep_instance._Instance] = {}
 
@@ -156,7 +161,8 @@ def main(argv=None) -> int:
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         exceeded = exceeded_memory(row, args.memory, peak, _vm_peak())
         if exceeded:
-            row["error"] = (f"run exceeded the {size_text(args.memory)} address-space limit (--run-memory;"
+            row["status"] = "error"
+            row["error"] = (f"run exceeded the {size_text(args.memory)} address-space limit ({args.memory_source};"
                             f" peak {size_text(_vm_peak())}): {row['error']}")
         send(replies, ("row", row, wall, cpu, exceeded))
         if exceeded:  # nothing of this process's state is trusted after a refused allocation

@@ -24,7 +24,6 @@ import hashlib
 import io
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -36,21 +35,23 @@ from pathlib import Path
 from typing import Sequence
 
 from scenarios.sweep_reduce import failed_row
-from scenarios.sweep_runner import recv, send, size_text
+from scenarios.sweep_limits import effective_memory, ended_text, size_text
+from scenarios.sweep_runner import recv, send
 from scenarios.sweep_spec import Spec
 
 HERE = Path(__file__).resolve().parent
 
 # what the runner process imports (scenarios.sweep_runner and what it runs)
 RUNNER_MODULES = ("__init__", "harness", "analysis", "sweep_spec", "sweep_reduce", "sweep_instance",
-                  "sweep_runner")
+                  "sweep_limits", "sweep_runner")
 LOAD_TIMEOUT = 120.0   # s for a new runner to start and load an FMU (not counted in a run's limit)
 
 
 @dataclass(frozen=True)
 class Limits:
     """What one run may take: wall-clock seconds, and the address space (bytes, RLIMIT_AS) of
-    the runner process it runs in; None: no limit."""
+    the runner process it runs in; None: no limit. Where the runs execute, the address space is
+    the smaller of run_memory and the hard RLIMIT_AS that process inherited."""
     run_timeout: float | None = 300.0
     run_memory: int | None = 4 << 30
 
@@ -139,13 +140,17 @@ class Runner:
 
     def __init__(self, sources: str, memory: int | None):
         self.sources, self.memory = sources, memory
+        # never above what this process inherited: a runner cannot raise a hard limit
+        self.effective, self.limit_note = effective_memory(memory)
+        source = "--run-memory" if self.effective == memory else "the inherited limit"
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([sources, *filter(None, [env.get("PYTHONPATH")])])
         env.setdefault("OPENBLAS_NUM_THREADS", "1")  # one run at a time: no BLAS threads (less address space)
         scratch = tempfile.mkdtemp(prefix="runner-", dir=_cache_dir())
         # -P: the sources come from the zip, not from a scenarios/ folder in the working directory
         self.proc = subprocess.Popen([sys.executable, "-P", "-m", "scenarios.sweep_runner",
-                                      "--memory", str(memory or 0), "--scratch", scratch],
+                                      "--memory", str(self.effective or 0), f"--memory-source={source}",
+                                      "--scratch", scratch],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         self.scratch = scratch
         self.loaded: set[str] = set()
@@ -171,9 +176,7 @@ class Runner:
         except subprocess.TimeoutExpired:
             self.close(kill=True)
             return "it stopped answering and was killed"
-        if code < 0:
-            return f"killed by {signal.Signals(-code).name}"
-        return f"exit code {code}"
+        return ended_text(code)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -225,9 +228,11 @@ def worker_stats() -> dict:
                 runner_pids=[r.proc.pid for r in live])
 
 
-def _limit_text(limits: Limits) -> str:
-    return ("no address-space limit" if not limits.run_memory
-            else f"the {size_text(limits.run_memory)} address-space limit")
+def _limit_text(r: Runner) -> str:
+    if not r.effective:
+        return "no address-space limit"
+    source = "" if r.effective == r.memory else " (the inherited limit)"
+    return f"the {size_text(r.effective)} address-space limit{source}"
 
 
 def run_point(payload: Payload, spec: Spec, index: int, point: dict, limits: Limits) -> dict:
@@ -244,22 +249,44 @@ def run_point(payload: Payload, spec: Spec, index: int, point: dict, limits: Lim
     raise AssertionError("unreachable")
 
 
-def _run_point(r: Runner, fmu: str, payload: Payload, spec: Spec, index: int, point: dict,
-               limits: Limits) -> dict:
+def _load(r: Runner, fmu: str, payload: Payload, limits: Limits) -> str | None:
+    """Load the payload's FMU in the runner (once); None, or why it cannot be."""
+    if payload.fmu_digest in r.loaded:
+        return None
     load_timeout = max(LOAD_TIMEOUT, limits.run_timeout or 0)
     try:
-        if payload.fmu_digest not in r.loaded:
-            kind, msg = r.request(("load", payload.fmu_digest, fmu), load_timeout)
-            if kind != "loaded":
-                return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}: {msg}")
-            r.loaded.add(payload.fmu_digest)
-            _STATS["instantiated"] += 1
+        kind, msg = r.request(("load", payload.fmu_digest, fmu), load_timeout)
     except TimeoutError:
-        return failed_row(spec.reductions, index, point,
-                          f"cannot instantiate {payload.fmu_name}: no answer within {load_timeout:g} s")
+        return f"no answer within {load_timeout:g} s"
     except RunnerGone as exc:
-        return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}:"
-                          f" its runner process ended ({exc}) under {_limit_text(limits)}")
+        return f"its runner process ended ({exc}) under {_limit_text(r)}"
+    if kind != "loaded":
+        return msg
+    r.loaded.add(payload.fmu_digest)
+    _STATS["instantiated"] += 1
+    return None
+
+
+def probe(payload: Payload, limits: Limits) -> dict:
+    """Before any run: this thread's runner started under the limits, the FMU loaded in it (the
+    runs then reuse both). Where the runs execute, what their memory limit is there (and why),
+    and why they cannot execute (None: they can)."""
+    import socket
+    fmu, sources = _payload_files(payload)
+    r = _runner(sources, limits)
+    try:
+        error = _load(r, fmu, payload, limits)
+    except BrokenPipeError:
+        error = f"its runner process ended ({r._how_it_ended()}) under {_limit_text(r)}"
+    return dict(host=socket.gethostname(), pid=os.getpid(), memory=r.effective, note=r.limit_note,
+                error=error)
+
+
+def _run_point(r: Runner, fmu: str, payload: Payload, spec: Spec, index: int, point: dict,
+               limits: Limits) -> dict:
+    error = _load(r, fmu, payload, limits)
+    if error is not None:
+        return failed_row(spec.reductions, index, point, f"cannot instantiate {payload.fmu_name}: {error}")
     try:
         _, row, wall, cpu, exceeded = r.request(("run", payload.fmu_digest, fmu, spec, index, point),
                                                  limits.run_timeout)
@@ -269,7 +296,7 @@ def _run_point(r: Runner, fmu: str, payload: Payload, spec: Spec, index: int, po
                           f" its runner process was killed")
     except RunnerGone as exc:
         return failed_row(spec.reductions, index, point,
-                          f"the run's runner process ended ({exc}) under {_limit_text(limits)}")
+                          f"the run's runner process ended ({exc}) under {_limit_text(r)}")
     if exceeded:  # the runner exits after a refused allocation: wait for it, the next run gets a new one
         r.close()
     _STATS["runs"] += 1

@@ -70,7 +70,7 @@ def test_invalid_points_become_error_rows(client, spinner_fmu, satellite_fmu):
                           fixed={"omega0": 20.0}, **SPIN)
     df = sweep.run_sweep(sw, client=client, progress=False)
     assert list(df["run"]) == [0, 1, 2]
-    assert list(df["status"]) == ["ok", "error", "error"]
+    assert list(df["status"]) == ["ok", "refused", "refused"]   # the FMU refused the points
     assert df["error"][0] == "" and math.isfinite(df["final(theta)"][0])
     for i, value in ((1, "4.0"), (2, "-0.25")):
         msg = df["error"][i]
@@ -81,7 +81,7 @@ def test_invalid_points_become_error_rows(client, spinner_fmu, satellite_fmu):
     sat = sweep.grid_sweep(satellite_fmu, {"m0": [0.1, -1.0], "corner[2]": [1, 0]},
                            stop_time=1.0, output_interval=0.1, reductions=["drift(E)"])
     df = sweep.run_sweep(sat, client=client, progress=False)
-    assert list(df["status"]) == ["ok", "error", "error", "error"]
+    assert list(df["status"]) == ["ok", "refused", "refused", "refused"]
     assert "corner[2] = 0 is invalid" in df["error"][1]
     assert "m0 = -1.0 is invalid" in df["error"][2]
 

@@ -265,10 +265,13 @@ def test_runs_past_their_limits_are_error_rows_started_once(cluster, limits_fmu,
     address, client, log = cluster
     trace.write_text("")
     out = tmp_path / "limits"
-    subprocess.run([*SWEEP, str(limits_fmu), "--grid", "mode=1,2,0", "--grid", "tag=1,2", "--stop-time", "1",
-                    "--output-interval", "0.1", "--run-timeout", "2", "--run-memory", "768MiB",
-                    "--scheduler", address, "--quiet", "--out", str(out)],
-                   check=True, capture_output=True, timeout=300)
+    r = subprocess.run([*SWEEP, str(limits_fmu), "--grid", "mode=1,2,0", "--grid", "tag=1,2", "--stop-time", "1",
+                        "--output-interval", "0.1", "--run-timeout", "2", "--run-memory", "768MiB",
+                        "--scheduler", address, "--quiet", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1, r.stderr          # runs failed: the exit status says so, and why
+    assert "6 runs: 2 ok, 4 failed (" in r.stderr and "2 wall-clock limit" in r.stderr \
+        and "2 memory limit" in r.stderr, r.stderr
     df = pd.read_parquet(out.with_suffix(".parquet"))
     assert list(df["run"]) == list(range(6))
     ok, hung, hog = (df[df["mode"] == m] for m in (0, 1, 2))   # the limits' runs first, then the others
