@@ -11,21 +11,26 @@ The modules, one job each: ``sweep_spec`` (the definition), ``sweep_reduce`` (th
 ``sweep_instance`` (one FMU instance that runs points), ``sweep_runner`` (the process the runs
 execute in), ``sweep_worker`` (the task on the workers: the payload's files, the runners, the
 limits), ``sweep_studies`` (the two standard studies and the speed and overhead measurements),
-this module (the Dask client and the command line; it re-exports the public names of the others).
+``sweep_limits`` (inherited limits, how a runner ended), ``sweep_journal`` (rows on disk, resume),
+``sweep_outcome`` (causes, summary, exit status), this module (the Dask client and the command
+line; it re-exports the public names of the others).
 
-What is guaranteed:
+What is guaranteed (docs/parameter-studies.md says it for users):
 - Every worker gets the FMU's bytes and the runner's sources with the tasks (the result of a task
   the scheduler can compute again, never data scattered to one worker), also a worker that joins
   or is restarted mid-sweep.  A runner loads each FMU once (by its SHA-256) and reuses the
   instance with ``fmi2Reset``.
-- A run that takes longer than ``--run-timeout`` (default 300 s) is killed with its runner and
-  becomes an error row "run exceeded the 300 s wall-clock limit"; a run that exhausts
-  ``--run-memory`` (default 4 GiB of address space, RLIMIT_AS of the runner) becomes an error row
-  "run exceeded the 4 GiB address-space limit ..."; a run the FMU refuses (``fmi2Error``) an error
-  row with the FMU's message.  None of these is retried.
+- Limits per run: ``--run-timeout`` (default 300 s) of wall-clock time and ``--run-memory``
+  (default 4 GiB) of address space, never above the hard RLIMIT_AS inherited where the runs
+  execute (said once; a runner is started there under it and loads the FMU before any run, and
+  the sweep stops with one error if that fails).  A run past a limit, or whose runner died (the
+  signal named), is an error row; a run the FMU refuses a "refused" row.  None is retried.
 - A worker that dies is replaced by its nanny and Dask reruns its tasks (they are pure: same key,
-  same row); the table is keyed by the run index and assembled sorted, so no row is lost or
-  duplicated (``_assemble`` fails loudly otherwise).
+  same row); rows are keyed by the run index, so no row is lost or duplicated.
+- Rows reach the journal (sweep_journal) as they arrive; the same command resumes a campaign
+  whose client or scheduler died, and the final table equals an uninterrupted ``--serial`` one.
+- The exit status follows one rule (sweep_outcome): 0 all rows ok or refused by the FMU, 1 runs
+  failed or none ok, 2 the sweep could not start, 3 it stopped before every run had a row.
 
 Reductions (the column name is the spec itself):
 
@@ -51,6 +56,7 @@ Command line (``python scenarios/sweep.py -h``)::
     ... --scheduler tcp://host:8786          # an existing cluster instead
     ... --serial                             # no Dask at all (the same runner process)
     ... --run-timeout 60 --run-memory 2GiB   # per-run limits (defaults 300 s, 4 GiB; 0: none)
+    ... --fresh                              # discard STEM.journal.jsonl instead of resuming it
 """
 from __future__ import annotations
 
