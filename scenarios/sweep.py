@@ -200,7 +200,7 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
     rows: list[dict] = []
     j = None
     if journal is not None:
-        ident = identity(sweep, payload.fmu_name, payload.fmu_digest, payload.sources_digest)
+        ident = identity(sweep, payload.fmu_digest, payload.sources_digest)
         try:
             j = Journal(journal, ident, fresh=fresh)
         except JournalMismatch as exc:
@@ -267,6 +267,7 @@ def _run_on_dask(sweep, payload, limits, batches, sink, prog, *, n_workers, sche
                 cluster = stack.enter_context(local_cluster(n_workers))
                 client = stack.enter_context(Client(cluster))
                 client.wait_for_workers(n_workers, timeout=120)
+        stack.enter_context(_quiet_once_lost(client))
         nonce = uuid.uuid4().hex[:12]  # fresh keys per call: never reuse another call's results
         # the payload as a task's result, not scattered data: the scheduler keeps its definition
         # and computes it again if every worker holding it died (sweep_worker's docstring)
@@ -306,8 +307,7 @@ def _run_on_dask(sweep, payload, limits, batches, sink, prog, *, n_workers, sche
                 r = f.result()
             except Exception as exc:
                 if _cancelled(exc) or client.status != "running":
-                    # the client's own reconnection attempts and their tracebacks say nothing more
-                    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+                    _quiet_distributed()
                     raise Incomplete(f"the connection to the scheduler was lost after {prog.done} of"
                                      f" {len(sweep)} runs") from None
                 r = _failed_batch_rows(sweep, b, exc)
@@ -329,9 +329,36 @@ def _cancelled(exc: BaseException) -> bool:
     return isinstance(exc, (asyncio.CancelledError, concurrent.futures.CancelledError))
 
 
+@contextlib.contextmanager
+def _quiet_once_lost(client):
+    """While the sweep runs: nothing of distributed's log once the client has lost its scheduler
+    (its reconnection attempts and their tracebacks; the sweep says what happened)."""
+    class Lost(logging.Filter):
+        def filter(self, record):
+            return client.status == "running"
+    lost = Lost()
+    handlers = [h for name in ("distributed", "") for h in logging.getLogger(name).handlers]
+    for h in handlers:
+        h.addFilter(lost)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            h.removeFilter(lost)
+
+
+def _quiet_distributed() -> None:
+    """The scheduler is gone: the client's own reconnection attempts and their tracebacks say
+    nothing more (distributed's loggers have levels of their own: quiet its handlers)."""
+    for name in ("distributed", ""):
+        for h in logging.getLogger(name).handlers:
+            h.setLevel(logging.CRITICAL)
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
+
 def _lost_if_cancelled(futures) -> None:
     if any(f.status == "cancelled" for f in futures):
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        _quiet_distributed()
         raise Incomplete("the scheduler was lost before the runs started")
 
 

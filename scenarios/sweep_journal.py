@@ -27,7 +27,6 @@ FSYNC_EVERY = 1.0   # s: at most this much of a power cut's worth of rows is los
 
 # what each identity entry is, in the words a refusal uses
 _LABELS = {
-    "fmu": "the FMU's file name",
     "fmu_sha256": "the FMU's contents (SHA-256)",
     "sources_sha256": "the sweep's runner code (SHA-256 of its sources)",
     "parameters": "the swept parameters",
@@ -51,11 +50,12 @@ def journal_path(stem) -> Path:
     return Path(f"{stem}.journal.jsonl")
 
 
-def identity(sweep: Sweep, fmu_name: str, fmu_sha256: str, sources_sha256: str) -> dict:
-    """What makes two sweeps the same sweep (their rows then equal bit for bit)."""
+def identity(sweep: Sweep, fmu_sha256: str, sources_sha256: str) -> dict:
+    """What makes two sweeps the same sweep (their rows then equal bit for bit): not where the
+    FMU's file is, nor where the runs execute, nor the limits."""
     s = sweep.spec
     points = json.dumps(sweep.points, allow_nan=True).encode()
-    return {"fmu": fmu_name, "fmu_sha256": fmu_sha256, "sources_sha256": sources_sha256,
+    return {"fmu_sha256": fmu_sha256, "sources_sha256": sources_sha256,
             "parameters": list(sweep.parameters), "runs": len(sweep),
             "points_sha256": hashlib.sha256(points).hexdigest(), "start_time": s.start_time,
             "stop_time": s.stop_time, "output_interval": s.output_interval, "tolerance": s.tolerance,

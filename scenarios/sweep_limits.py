@@ -29,11 +29,14 @@ def size_text(n: int) -> str:
 
 
 def inherited_memory() -> int | None:
-    """This process's hard RLIMIT_AS in bytes (what no child of it can exceed); None: none."""
+    """The address-space limit this process inherited, in bytes (None: none): its soft
+    RLIMIT_AS, which is never above the hard one that no child can exceed (``ulimit -v`` sets
+    both; a lower soft limit is the user's choice too)."""
     if resource is None:
         return None
-    hard = resource.getrlimit(resource.RLIMIT_AS)[1]
-    return None if hard == resource.RLIM_INFINITY else int(hard)
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limits = [int(v) for v in (soft, hard) if v != resource.RLIM_INFINITY]
+    return min(limits) if limits else None
 
 
 def effective_memory(requested: int | None) -> tuple[int | None, str]:
@@ -41,8 +44,8 @@ def effective_memory(requested: int | None) -> tuple[int | None, str]:
     and the inherited hard limit, with the sentence that says which it is."""
     hard = inherited_memory()
     if hard is not None and (requested is None or hard < requested):
-        asked = "no --run-memory" if requested is None else f"--run-memory {size_text(requested)}"
-        return hard, f"run memory {size_text(hard)}: the inherited limit ({asked} is above it)"
+        asked = "no --run-memory" if requested is None else f"--run-memory {size_text(requested)} is above it"
+        return hard, f"run memory {size_text(hard)}: the inherited limit ({asked})"
     if requested is None:
         return None, "run memory: no address-space limit"
     return requested, f"run memory {size_text(requested)}: --run-memory"
@@ -66,11 +69,12 @@ def apply_memory(limit: int | None) -> None:
 _UNLIMITED = 1 << 62  # cgroup v1 writes "no limit" as a page-rounded LONG_MAX
 
 
-def cgroup_memory_limit() -> tuple[int, str] | None:
+def cgroup_memory_limit(proc_cgroup: str = "/proc/self/cgroup",
+                        root: str = "/sys/fs/cgroup") -> tuple[int, str] | None:
     """The memory limit of this process's cgroup (or the nearest ancestor that has one) and the
     file it came from; None where there is none or it is not readable."""
     try:
-        with open("/proc/self/cgroup") as f:
+        with open(proc_cgroup) as f:
             lines = f.read().splitlines()
     except OSError:
         return None
@@ -78,9 +82,9 @@ def cgroup_memory_limit() -> tuple[int, str] | None:
     for line in lines:
         _, controllers, path = line.split(":", 2)
         if controllers == "":                      # cgroup v2
-            base, name = "/sys/fs/cgroup", "memory.max"
+            base, name = root, "memory.max"
         elif "memory" in controllers.split(","):   # cgroup v1
-            base, name = "/sys/fs/cgroup/memory", "memory.limit_in_bytes"
+            base, name = os.path.join(root, "memory"), "memory.limit_in_bytes"
         else:
             continue
         parts = [p for p in path.split("/") if p]
