@@ -89,8 +89,10 @@ def test_invalid_points_become_error_rows(client, spinner_fmu, satellite_fmu):
 def test_run_killed_at_its_wall_clock_limit_the_next_runs_in_a_new_runner(spinner_sweep,
                                                                           spinner_serial):
     one = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], spinner_sweep.spec)
+    # 20,000 steps: far past 0.01 s on any machine (the 200 steps of `one` took less on some)
+    long = sweep.Sweep(spinner_sweep.fmu, spinner_sweep.points[:1], sweep._spec(400.0, 0.02, ["final(theta)"]))
     before = sweep.worker_stats()
-    df = sweep.run_sweep(one, serial=True, progress=False, run_timeout=0.01)
+    df = sweep.run_sweep(long, serial=True, progress=False, run_timeout=0.01)
     assert df["status"][0] == "error"
     assert df["error"][0] == ("run exceeded the 0.01 s wall-clock limit (--run-timeout);"
                               " its runner process was killed")
