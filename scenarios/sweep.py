@@ -385,7 +385,7 @@ def main(argv=None) -> int:
                        help=f"wall-clock limit (default {Limits.run_timeout:g}; 0: none)")
         g.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
                        help="address-space limit (RLIMIT_AS) of the process a run executes in, never above"
-                            f" the inherited hard limit there (default {size_text(Limits.run_memory)}; 0: none)")
+                            f" the limit inherited there, e.g. ulimit -v (default {size_text(Limits.run_memory)}; 0: none)")
         g = q.add_argument_group("resuming (rows are journaled to STEM.journal.jsonl as they arrive)")
         g.add_argument("--resume", action="store_true",
                        help="require a journal to resume (the default resumes one if it is there)")
@@ -396,21 +396,24 @@ def main(argv=None) -> int:
                               formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
 
     r = parser("run", "one sweep: a grid or a random sample")
-    r.add_argument("fmu", type=Path)
-    r.add_argument("--grid", action="append", metavar="NAME=V1,V2|START:STOP:NUM")
+    r.add_argument("fmu", type=Path, help="the FMU (FMI 2.0 co-simulation)")
+    r.add_argument("--grid", action="append", metavar="NAME=V1,V2|START:STOP:NUM",
+                   help="grid values of a parameter (repeatable: the cartesian product, the last fastest)")
     r.add_argument("--random", action="append",
-                   metavar="NAME=uniform:LO:HI|loguniform:LO:HI|normal:MEAN:SD|choice:A,B")
+                   metavar="NAME=uniform:LO:HI|loguniform:LO:HI|normal:MEAN:SD|choice:A,B",
+                   help="distribution of a parameter (repeatable), with --samples and --seed")
     r.add_argument("--samples", type=int, default=100, help="random sample size (100)")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int, default=0, help="random sample seed (0)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="fixed start value")
-    r.add_argument("--stop-time", type=float, required=True)
-    r.add_argument("--start-time", type=float, default=0.0)
-    r.add_argument("--output-interval", type=float, required=True)
+    r.add_argument("--stop-time", type=float, required=True, metavar="SECONDS")
+    r.add_argument("--start-time", type=float, default=0.0, metavar="SECONDS", help="(0)")
+    r.add_argument("--output-interval", type=float, required=True, metavar="SECONDS",
+                   help="communication step and sample spacing of the reduced outputs")
     r.add_argument("--tolerance", type=float, help="relative tolerance (default: the FMU's)")
     r.add_argument("--reduce", action="append", metavar="SPEC",
                    help="nutation | initial|final|min|max|mean|drift|period(VAR); repeatable")
     r.add_argument("--engine", choices=("lowlevel", "simulate_fmu"), default="lowlevel")
-    r.add_argument("--out", type=Path, required=True,
+    r.add_argument("--out", type=Path, required=True, metavar="STEM",
                    help="output stem: writes STEM.csv/.parquet (and .png), journals STEM.journal.jsonl")
     where(r)
 
