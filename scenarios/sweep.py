@@ -12,8 +12,8 @@ The modules, one job each: ``sweep_spec`` (the definition), ``sweep_reduce`` (th
 execute in), ``sweep_worker`` (the task on the workers: the payload's files, the runners, the
 limits), ``sweep_studies`` (the two standard studies and the speed and overhead measurements),
 ``sweep_limits`` (inherited limits, how a runner ended), ``sweep_journal`` (rows on disk, resume),
-``sweep_outcome`` (causes, summary, exit status), this module (the Dask client and the command
-line; it re-exports the public names of the others).
+``sweep_outcome`` (causes, summary, exit status), ``sweep_dask`` (the Dask side of the client),
+this module (run_sweep and the command line; it re-exports the public names of the others).
 
 What is guaranteed (docs/parameter-studies.md says it for users):
 - Every worker gets the FMU's bytes and the runner's sources with the tasks (the result of a task
@@ -21,7 +21,7 @@ What is guaranteed (docs/parameter-studies.md says it for users):
   or is restarted mid-sweep.  A runner loads each FMU once (by its SHA-256) and reuses the
   instance with ``fmi2Reset``.
 - Limits per run: ``--run-timeout`` (default 300 s) of wall-clock time and ``--run-memory``
-  (default 4 GiB) of address space, never above the hard RLIMIT_AS inherited where the runs
+  (default 4 GiB) of address space, never above the RLIMIT_AS inherited where the runs
   execute (said once; a runner is started there under it and loads the FMU before any run, and
   the sweep stops with one error if that fails).  A run past a limit, or whose runner died (the
   signal named), is an error row; a run the FMU refuses a "refused" row.  None is retried.
@@ -169,7 +169,7 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
     and the FMU shipped with the tasks, so the table is the same bit for bit.
 
     Limits per run (None: none): ``run_timeout`` wall-clock seconds, ``run_memory`` bytes of
-    address space, never more than the hard RLIMIT_AS inherited where the runs execute (said
+    address space, never more than the RLIMIT_AS inherited where the runs execute (said
     once, before the runs, with a runner started there and the FMU loaded: CannotRun if that
     fails); a run that exceeds one is an error row naming the limit and is not retried.
     ``batch_size`` points per task (1: finest retry granularity; larger for very short runs);
@@ -385,7 +385,8 @@ def main(argv=None) -> int:
                        help=f"wall-clock limit (default {Limits.run_timeout:g}; 0: none)")
         g.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
                        help="address-space limit (RLIMIT_AS) of the process a run executes in, never above"
-                            f" the limit inherited there, e.g. ulimit -v (default {size_text(Limits.run_memory)}; 0: none)")
+                            " the limit inherited there, e.g. ulimit -v"
+                            f" (default {size_text(Limits.run_memory)}; 0: none)")
         g = q.add_argument_group("resuming (rows are journaled to STEM.journal.jsonl as they arrive)")
         g.add_argument("--resume", action="store_true",
                        help="require a journal to resume (the default resumes one if it is there)")

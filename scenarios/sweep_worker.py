@@ -51,7 +51,7 @@ LOAD_TIMEOUT = 120.0   # s for a new runner to start and load an FMU (not counte
 class Limits:
     """What one run may take: wall-clock seconds, and the address space (bytes, RLIMIT_AS) of
     the runner process it runs in; None: no limit. Where the runs execute, the address space is
-    the smaller of run_memory and the hard RLIMIT_AS that process inherited."""
+    the smaller of run_memory and the RLIMIT_AS that process inherited."""
     run_timeout: float | None = 300.0
     run_memory: int | None = 4 << 30
 
