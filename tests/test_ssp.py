@@ -1,7 +1,7 @@
 """build/Detumble.ssp: the Satellite + Detumbler loop as an SSP 1.0 package (issue 13, item 4).
 
 The build writes it; it is valid SSP 1.0 (packaging, the standard's XML schemas
-and the rules they cannot express, checked by scenarios/ssp.py's check_ssp,
+and the rules they cannot express, checked by scenarios/coupling/ssp.py's check_ssp,
 which catches each kind of fault it looks for); libcosim's
 CosimExecution.from_ssp_file runs it as cosim.py's Jacobi ordering, fmpy's
 simulate_ssp as cosim.py's Jacobi ordering without an initial exchange (fmpy's
@@ -20,7 +20,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd
 
-from scenarios import cosim, libcosim_run, ssp
+from rigidfmu_scenarios.coupling import cosim, libcosim_run, ssp
 from libcosim_cases import assert_matches_jacobi, columns
 
 STEP = 0.1
@@ -127,7 +127,7 @@ FAULTS = {
                        "detumbler: source 'resources/Nothing.fmu' is not an FMU inside"),
     "ssd-schema": ('version="1.0" name="Detumble"', 'version="one" name="Detumble"',
                    "SystemStructure.ssd: Failed to validate"),
-    "ssv-schema": ('<ssv:ParameterSet version="1.0" name="satellite_parameters">',
+    "ssv-schema": (f'<ssv:ParameterSet version="1.0" name="{ssp.PARAMETER_SET}">',
                    '<ssv:ParameterSet version="1.0">',            # its name is required
                    "parameter set None: Failed to validate"),
     "experiment": ('stopTime="200.0"', 'stopTime="-1.0"',
@@ -167,10 +167,10 @@ def with_parameter_file(package, dest, edit=lambda t: t, ssv_name="resources/det
     """The package with the detumbler's parameters in a file resources/detumbler.ssv that its
     binding references (``edit`` applies to that file's text)."""
     text = ssd_text(package)
-    binding = re.search(r"<ssd:ParameterBinding>\s*<ssd:ParameterValues>\s*"
-                        r'(<ssv:ParameterSet version="1.0" name="detumbler_parameters">.*?'
-                        r"</ssv:ParameterSet>)\s*</ssd:ParameterValues>\s*</ssd:ParameterBinding>",
-                        text, re.S)
+    binding = re.compile(r"<ssd:ParameterBinding>\s*<ssd:ParameterValues>\s*"
+                         r"(<ssv:ParameterSet .*?</ssv:ParameterSet>)\s*</ssd:ParameterValues>\s*"
+                         r"</ssd:ParameterBinding>", re.S).search(
+                             text, text.index('<ssd:Component name="detumbler"'))
     pset = binding.group(1).replace("<ssv:ParameterSet ",
                                     f'<ssv:ParameterSet xmlns:ssv="{ssp.NS["ssv"]}" ', 1)
     ssd = text.replace(binding.group(0),
@@ -191,6 +191,36 @@ def test_check_ssp_reads_parameter_files(package, tmp_path):
     missing = with_parameter_file(package, tmp_path / "missing.ssp", ssv_name="resources/x.ssv")
     assert any("parameter source 'resources/detumbler.ssv' is not a file of the package" in p
                for p in ssp.check_ssp(missing))
+
+
+def with_system_parameter(package, dest, kind: str = "parameter") -> Path:
+    """The package with m0 bound on the system instead of the satellite: a system connector m0
+    (of ``kind``), connected to the satellite's m0 connector, the system's binding setting it."""
+    text = ssd_text(package)
+    comp = text.index('<ssd:Component name="satellite"')
+    binding = re.compile(r"\s*<ssd:ParameterBindings>.*?</ssd:ParameterBindings>", re.S).search(
+        text, comp)
+    text = text[:binding.start()] + text[binding.end():]
+    m0 = '<ssd:Connector name="m0" kind="parameter"><ssc:Real /></ssd:Connector>'
+    text = text.replace('<ssd:Connector name="T_rot"', m0 + '<ssd:Connector name="T_rot"', 1)
+    system = (f'<ssd:Connectors>{m0.replace("parameter", kind)}</ssd:Connectors>' +
+              binding.group(0).strip())
+    text = text.replace(f'<ssd:System name="{ssp.SYSTEM}">',
+                        f'<ssd:System name="{ssp.SYSTEM}">{system}', 1)
+    text = text.replace("<ssd:Connections>", '<ssd:Connections><ssd:Connection startConnector="m0" '
+                        'endElement="satellite" endConnector="m0" />', 1)
+    return rewritten(package, dest, ssd=text)
+
+
+def test_check_ssp_reads_system_connectors(package, tmp_path):
+    """SSP 1.0 lets a connection name the system's own connector (no element): a system
+    parameter feeding the satellite's m0 is valid, a system output feeding it is not."""
+    good = with_system_parameter(package, tmp_path / "system.ssp")
+    read_ssd(str(good), validate=True)
+    assert ssp.check_ssp(good) == []
+    bad = ssp.check_ssp(with_system_parameter(package, tmp_path / "bad.ssp", kind="output"))
+    assert any("connection (system).m0 -> satellite.m0: goes from a output to a parameter" in p
+               for p in bad), bad
 
 
 def test_check_ssp_command_line(package, tmp_path, capsys):

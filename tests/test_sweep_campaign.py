@@ -20,9 +20,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from test_sweep_cluster import DASK, ROOT, start, stop
+from test_sweep_cluster import DASK, SWEEP, start, stop
 
-SWEEP = [sys.executable, str(ROOT / "scenarios" / "sweep.py"), "run"]
 ULIMIT_V = 2621440   # KiB: 2.5 GiB, what a login node or a batch job often sets
 
 # the README's sweep
@@ -240,7 +239,7 @@ def test_a_scheduler_killed_mid_sweep_then_the_same_command_against_a_new_one(sp
 
 
 def test_causes_summary_and_exit_status_of_rows():
-    from scenarios.sweep_outcome import Tally, cause
+    from rigidfmu_scenarios.studies.sweep_outcome import Tally, cause
     rows = [{"status": "ok", "error": ""},
             {"status": "refused", "error": "fmi2SetReal failed with status 3 (error): theta0 = 4.0 is invalid"},
             {"status": "error", "error": "run exceeded the 2 s wall-clock limit (--run-timeout); its runner"
@@ -262,8 +261,8 @@ def test_causes_summary_and_exit_status_of_rows():
 
 
 def test_inherited_limits_and_the_cgroup_memory_limit(tmp_path):
-    from scenarios import sweep_limits as lim
-    code = ("from scenarios.sweep_limits import effective_memory as e; import sys;"
+    from rigidfmu_scenarios.studies import sweep_limits as lim
+    code = ("from rigidfmu_scenarios.studies.sweep_limits import effective_memory as e; import sys;"
             " print(e(4 << 30)[1]); print(e(1 << 30)[1]); print(e(None)[1])")
     out = subprocess.run(ulimited([sys.executable, "-c", code]), capture_output=True, text=True, check=True).stdout
     assert out.splitlines() == ["run memory 2.5 GiB: the inherited limit (--run-memory 4 GiB is above it)",
