@@ -111,9 +111,16 @@ def test_the_readme_sweep_under_an_inherited_address_space_limit(spinner_fmu, tm
 
     with cli_cluster(tmp_path / "cluster", limited=True) as (address, _):
         r = sweep(spinner_fmu, *README, "--scheduler", address, "--out", tmp_path / "cluster")
+        # a limit the workers' runners cannot start under: one error, before any run
+        tiny = sweep(spinner_fmu, *README, "--scheduler", address, "--run-memory", "64MiB", "--out",
+                     tmp_path / "tiny")
     assert r.returncode == 0, r.stderr
     assert r.stderr.count(note) == 1, r.stderr    # both workers said the same
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "cluster.parquet"), df, check_exact=True)
+    assert tiny.returncode == 2, tiny.stderr
+    assert re.fullmatch(r"sweep: cannot run Spinner.fmu on \S+ \(process \d+\): the runner cannot start under"
+                        r" the 64 MiB address-space limit \(--run-memory\): \w+Error: .*\n", tiny.stderr), tiny.stderr
+    assert journal_rows(tmp_path / "tiny") == 0
 
 
 def test_exit_status_names_the_causes(spinner_fmu, tmp_path):
