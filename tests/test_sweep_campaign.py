@@ -20,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from test_sweep_cluster import DASK, SWEEP, start, stop
+from test_sweep_cluster import SWEEP, cli_cluster, start, stop
 
 ULIMIT_V = 2621440   # KiB: 2.5 GiB, what a login node or a batch job often sets
 
@@ -51,34 +51,10 @@ def journal_rows(stem: Path) -> int:
 
 
 @contextlib.contextmanager
-def cli_cluster(d: Path, limited: bool = False):
-    """`dask scheduler` and `dask worker ADDR --nworkers 2 --nthreads 1` on 127.0.0.1 (under
-    `ulimit -v` if limited); yields (address, scheduler process)."""
-    d.mkdir(parents=True, exist_ok=True)
-    wrap = ulimited if limited else (lambda c: c)
-    log = d / "scheduler.log"
-    with open(log, "w") as f:
-        sched = start(wrap([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"]),
-                      stdout=f, stderr=subprocess.STDOUT, cwd=d)
-    workers = None
-    try:
-        address = None
-        end = time.monotonic() + 60
-        while address is None and time.monotonic() < end and sched.poll() is None:
-            m = re.search(r"Scheduler at:\s+(tcp://127\.0\.0\.1:\d+)", log.read_text())
-            address = m.group(1) if m else time.sleep(0.2)
-        assert address, log.read_text()
-        with open(d / "workers.log", "w") as f:
-            workers = start(wrap([DASK, "worker", address, "--nworkers", "2", "--nthreads", "1",
-                                  "--no-dashboard"]), stdout=f, stderr=subprocess.STDOUT, cwd=d)
-        from distributed import Client
-        with Client(address, timeout=30) as c:
-            c.wait_for_workers(2, timeout=60)
+def cluster(d: Path, limited: bool = False):
+    """A command-line cluster (under `ulimit -v` if limited); yields (address, scheduler process)."""
+    with cli_cluster(d, wrap=ulimited if limited else (lambda cmd: cmd)) as (address, sched, _):
         yield address, sched
-    finally:
-        for p in (workers, sched):
-            if p is not None:
-                stop(p)
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +85,7 @@ def test_the_readme_sweep_under_an_inherited_address_space_limit(spinner_fmu, tm
     assert len(df) == 26 and (df["status"] == "ok").all(), df["error"].tolist()
     assert "sweep serial: 26 runs: 26 ok" in r.stdout
 
-    with cli_cluster(tmp_path / "cluster", limited=True) as (address, _):
+    with cluster(tmp_path / "cluster", limited=True) as (address, _):
         r = sweep(spinner_fmu, *README, "--scheduler", address, "--out", tmp_path / "cluster")
         # a limit the workers' runners cannot start under: one error, before any run
         tiny = sweep(spinner_fmu, *README, "--scheduler", address, "--run-memory", "64MiB", "--out",
@@ -217,7 +193,7 @@ def test_a_scheduler_killed_mid_sweep_then_the_same_command_against_a_new_one(sp
     """The client notices within seconds, keeps its rows, exits 3 with a message; the same
     command against a new scheduler and workers completes the rest, equal to --serial."""
     out = tmp_path / "grid"
-    with cli_cluster(tmp_path / "first") as (address, sched):
+    with cluster(tmp_path / "first") as (address, sched):
         p = start([*SWEEP, str(spinner_fmu), *GRID, "--scheduler", address, "--out", str(out)],
                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
@@ -238,7 +214,7 @@ def test_a_scheduler_killed_mid_sweep_then_the_same_command_against_a_new_one(sp
     assert "Traceback" not in err and 2 <= kept < N_RUNS
     assert not out.with_suffix(".csv").exists()
 
-    with cli_cluster(tmp_path / "second") as (address, _):
+    with cluster(tmp_path / "second") as (address, _):
         r = sweep(spinner_fmu, *GRID, "--scheduler", address, "--out", out)
     assert r.returncode == 0, r.stderr
     assert f"resuming: {kept} of {N_RUNS} runs" in r.stderr

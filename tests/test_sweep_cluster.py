@@ -11,6 +11,7 @@ tests fail if anything of a group is left then.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -133,16 +134,16 @@ def trace(tmp_path_factory):
     return tmp_path_factory.mktemp("trace") / "runs.txt"
 
 
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory, trace):
-    """`dask scheduler` and `dask worker --nworkers 2 --nthreads 1` on 127.0.0.1 (port 0: a free
-    one); yields (address, client, scheduler log file)."""
+@contextlib.contextmanager
+def cli_cluster(d: Path, env: dict | None = None, wrap=lambda cmd: cmd):
+    """`dask scheduler` and `dask worker ADDR --nworkers 2 --nthreads 1` on 127.0.0.1 (port 0: a
+    free one), each command line through wrap (e.g. under a ulimit), both workers up; yields
+    (address, scheduler process, scheduler log file)."""
     from distributed import Client
-    d = tmp_path_factory.mktemp("cluster")
-    env = dict(os.environ, SWEEP_LIMITS_TRACE=str(trace))
+    d.mkdir(parents=True, exist_ok=True)
     log = d / "scheduler.log"
     with open(log, "w") as f:
-        sched = start([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"],
+        sched = start(wrap([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard"]),
                       stdout=f, stderr=subprocess.STDOUT, cwd=d, env=env)
     workers = None
     try:
@@ -153,15 +154,24 @@ def cluster(tmp_path_factory, trace):
             address = m.group(1) if m else time.sleep(0.2)
         assert address, log.read_text()
         with open(d / "workers.log", "w") as f:
-            workers = start([DASK, "worker", address, "--nworkers", "2", "--nthreads", "1",
-                             "--no-dashboard"], stdout=f, stderr=subprocess.STDOUT, cwd=d, env=env)
-        with Client(address) as client:
+            workers = start(wrap([DASK, "worker", address, "--nworkers", "2", "--nthreads", "1",
+                                  "--no-dashboard"]), stdout=f, stderr=subprocess.STDOUT, cwd=d, env=env)
+        with Client(address, timeout=30) as client:
             client.wait_for_workers(2, timeout=60)
-            yield address, client, log
+        yield address, sched, log
     finally:
         for p in (workers, sched):
             if p is not None:
                 stop(p)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory, trace):
+    """A command-line cluster (cli_cluster); yields (address, client, scheduler log file)."""
+    from distributed import Client
+    env = dict(os.environ, SWEEP_LIMITS_TRACE=str(trace))
+    with cli_cluster(tmp_path_factory.mktemp("cluster"), env) as (address, _, log), Client(address) as client:
+        yield address, client, log
 
 
 @pytest.fixture(scope="module")
