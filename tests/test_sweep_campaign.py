@@ -186,6 +186,14 @@ def test_a_resume_of_another_sweep_is_refused(spinner_fmu, serial, tmp_path):
         in r.stderr, r.stderr
     r = sweep(spinner_fmu, *GRID, "--serial", "--resume", "--out", tmp_path / "nothing")
     assert r.returncode == 2 and "nothing to resume: there is no" in r.stderr
+    # a journal another command is writing (it holds the lock) is not written twice
+    import fcntl
+    with open(f"{journal}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        r = sweep(spinner_fmu, *GRID, "--serial", "--out", out)
+    assert r.returncode == 2
+    assert r.stderr == (f"sweep: another command is writing {journal} (it holds {journal}.lock): wait for it"
+                        " to end, or give another --out\n"), r.stderr
 
 
 def test_a_scheduler_killed_mid_sweep_then_the_same_command_against_a_new_one(spinner_fmu, serial,
@@ -268,3 +276,25 @@ def test_inherited_limits_and_the_cgroup_memory_limit(tmp_path):
     assert lim.cgroup_memory_limit(str(tmp_path / "proc"), str(v1))[0] == 3 << 29
     (v1 / "memory" / "memory.limit_in_bytes").write_text("9223372036854771712\n")   # v1's "none"
     assert lim.cgroup_memory_limit(str(tmp_path / "proc"), str(v1)) is None
+
+
+def test_sigterm_ends_the_sweep_with_its_rows_kept(spinner_fmu, tmp_path):
+    """A batch system's walltime (SIGTERM to the command): exit status 3, the rows so far in the
+    journal, no table, no runner left."""
+    out = tmp_path / "grid"
+    p = start([*SWEEP, str(spinner_fmu), "--grid", "omega0=2:40:20", "--stop-time", "20", "--output-interval",
+               "0.01", "--reduce", "max(theta)", "--serial", "--quiet", "--out", str(out)],
+              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120
+        while journal_rows(out) < 1 and p.poll() is None and time.monotonic() < end:
+            time.sleep(0.02)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        stop(p)      # fails if a runner outlived the command
+    kept = journal_rows(out)
+    assert p.returncode == 3, err
+    assert re.fullmatch(rf"sweep: incomplete: interrupted after {kept} of 20 runs; the {kept} rows are in"
+                        rf" \S+grid.journal.jsonl: the same command resumes\n", err), err
+    assert 1 <= kept < 20 and not out.with_suffix(".csv").exists()

@@ -9,7 +9,8 @@ leaves whole lines and at most one torn last line, which the next reader drops (
 JSON keeps Python's floats exactly (shortest repr round trip, NaN and infinities included), so
 a table made from the journal equals, bit for bit, one made from the rows themselves.
 
-A journal written for another sweep is refused, naming what differs.
+A journal written for another sweep is refused, naming what differs; so is one that another
+command is writing (``STEM.journal.jsonl.lock``, flock-ed while a command has it open).
 """
 from __future__ import annotations
 
@@ -42,8 +43,16 @@ _LABELS = {
 }
 
 
-class JournalMismatch(Exception):
+class JournalError(Exception):
+    """The journal cannot be used for this sweep (the message says why)."""
+
+
+class JournalMismatch(JournalError):
     """The journal belongs to another sweep (the message names what differs)."""
+
+
+class JournalBusy(JournalError):
+    """Another command is writing the journal."""
 
 
 def journal_path(stem) -> Path:
@@ -85,15 +94,36 @@ class Journal:
         self.done: set[int] = set()
         self.dropped = 0            # bytes of a torn last line that were cut off
         self.resumed = 0
-        if self.path.exists() and not fresh:
-            self._resume()
-        else:
-            self._start()
-        self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+        self.fd = -1
+        self._lock = self._take_lock()
+        try:
+            if self.path.exists() and not fresh:
+                self._resume()
+            else:
+                self._start()
+            self.fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
+        except BaseException:
+            os.close(self._lock)
+            raise
         self._synced = time.monotonic()
 
-    def _start(self) -> None:
+    def _take_lock(self) -> int:
+        """Two commands appending to one journal would run its runs twice: the second is refused."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(f"{self.path}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no lock
+            return fd
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise JournalBusy(f"another command is writing {self.path} (it holds {self.path}.lock):"
+                              " wait for it to end, or give another --out") from None
+        return fd
+
+    def _start(self) -> None:
         tmp = self.path.with_name(self.path.name + ".part")
         head = json.dumps({"sweep_journal": FORMAT, "identity": self.ident}) + "\n"
         with open(tmp, "w") as f:
@@ -153,6 +183,9 @@ class Journal:
             self.sync()
             os.close(self.fd)
             self.fd = -1
+        if self._lock >= 0:
+            os.close(self._lock)
+            self._lock = -1
 
     def rows(self) -> Iterator[dict]:
         """Every row in the journal, in the order they arrived (the first of a run's rows)."""

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from rigidfmu_scenarios.studies.sweep_dask import WORKER_MODULES, local_cluster, run_on_dask  # noqa: F401
-from rigidfmu_scenarios.studies.sweep_journal import Journal, JournalMismatch, identity
+from rigidfmu_scenarios.studies.sweep_journal import Journal, JournalError, identity
 from rigidfmu_scenarios.studies.sweep_outcome import CannotRun, Incomplete, Tally
 from rigidfmu_scenarios.studies.sweep_reduce import reduction_columns
 from rigidfmu_scenarios.studies.sweep_spec import Sweep, check_sweep
@@ -126,7 +126,7 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
         ident = identity(sweep, payload.fmu_digest, payload.sources_digest)
         try:
             j = Journal(journal, ident, fresh=fresh)
-        except JournalMismatch as exc:
+        except JournalError as exc:
             raise CannotRun(str(exc)) from None
     try:
         todo = [(i, p) for i, p in enumerate(sweep.points) if j is None or i not in j.done]
