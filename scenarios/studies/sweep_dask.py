@@ -44,15 +44,20 @@ def run_on_dask(sweep, payload, limits, batches, sink, prog, say_limits, *, n_wo
         workers = list(client.scheduler_info()["workers"])
         probes = [client.submit(probe, shipped, limits, workers=[w], allow_other_workers=False, pure=False,
                                 key=f"sweep-probe-{nonce}-{k}") for k, w in enumerate(workers)]
-        done, _ = wait(probes, timeout=LOAD_TIMEOUT + 30)
+        with contextlib.suppress(TimeoutError):  # a worker that died meanwhile: the others say it
+            wait(probes, timeout=LOAD_TIMEOUT + 30)
         _lost_if_cancelled(probes)
-        say_limits([f.result() for f in probes if f in done and f.status == "finished"])
+        say_limits([f.result() for f in probes if f.status == "finished"])
         for f in probes:
             f.release()
         prog.start()
 
+        threads = [len(workers)]
+
         def window() -> int:
-            return in_flight or max(16, 4 * sum(client.nthreads().values()))
+            with contextlib.suppress(Exception):  # a lost scheduler is noticed by the futures
+                threads[0] = sum(client.nthreads().values())
+            return in_flight or max(16, 4 * threads[0])
         pending = iter(batches)
         batch_of: dict[str, list] = {}
         futures = as_completed()
