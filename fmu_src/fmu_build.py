@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +25,7 @@ from build_native import (  # noqa: E402
     CROSS_COMPILERS, RECORD_NAME, compile_wrapper, cross_compiler_missing, install_into_fmu,
     python_record,
 )
+from fmu_archive import check_portable, normalize_archive, own_members  # noqa: E402
 
 PACKAGE = HERE / "rigidfmu"
 DEFAULT_DEST = HERE.parent / "build"
@@ -87,55 +86,18 @@ def package_sources():
 
 def source_hash(name: str, extra: str = "") -> str:
     """Hash of everything that makes the FMU: the package, this build script (its options and
-    templates), the native layer's sources (C, headers, the probe and its build script) and
-    ``extra`` (a preset's generated module)."""
+    templates) and fmu_archive.py (the model description's stamp), the native layer's sources
+    (C, headers, the probe and its build script) and ``extra`` (a preset's generated module)."""
     h = hashlib.sha256(name.encode())
     h.update(extra.encode())
     for path in package_sources():
         h.update(str(path.relative_to(PACKAGE)).encode())
         h.update(path.read_bytes())
     native = sorted(p for p in (HERE / "native").iterdir() if p.suffix in (".c", ".h", ".py"))
-    for path in (Path(__file__).resolve(), *native):
+    for path in (Path(__file__).resolve(), HERE / "fmu_archive.py", *native):
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:12]
-
-
-def _zip_date() -> tuple:
-    """Timestamp of every archive member: SOURCE_DATE_EPOCH if set, else 1980-01-01 (the
-    earliest a zip can hold), so the same sources give the same FMU bytes."""
-    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
-    if not epoch:
-        return (1980, 1, 1, 0, 0, 0)
-    return max((1980, 1, 1, 0, 0, 0), tuple(time.gmtime(int(epoch))[:6]))
-
-
-def normalize_archive(fmu: Path) -> None:
-    """Rewrite the FMU reproducibly: modelDescription.xml first and the other members sorted by
-    name, one fixed timestamp, fixed permissions (0644, 0755 for binaries), no comments."""
-    fmu = Path(fmu)
-    with zipfile.ZipFile(fmu) as zin:
-        members = {i.filename: zin.read(i) for i in zin.infolist() if not i.is_dir()}
-    bad = [n for n in members if "__pycache__" in n or n.endswith(".pyc") or n.startswith("/")
-           or ".." in n.split("/")]
-    if bad:
-        raise RuntimeError(f"{fmu}: unexpected archive members {bad}")
-    order = sorted(members, key=lambda n: (n != "modelDescription.xml", n))
-    date = _zip_date()
-    tmp = fmu.with_name(f".{fmu.name}.{os.getpid()}.tmp")
-    try:
-        with zipfile.ZipFile(tmp, "w") as zout:
-            for name in order:
-                info = zipfile.ZipInfo(name, date_time=date)
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.create_system = 3
-                binary = name.startswith("binaries/")
-                info.external_attr = ((0o100755 if binary else 0o100644) << 16)
-                zout.writestr(info, members[name], compresslevel=9)
-        os.replace(tmp, fmu)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _bundle_package(tmp: Path, digest: str, other_adapter: str, preset_source: str | None = None) -> str:
@@ -273,7 +235,8 @@ def build_fmu(name: str, dest: Path = DEFAULT_DEST, wrapper: Path | None = None,
         fmu = Path(FmuBuilder.build_FMU(entry, dest=dest, project_files=[tmp / package, requirements],
                                         needsExecutionTool=False, canGetAndSetFMUstate=True,
                                         canSerializeFMUstate=True))
-        # our own FMI 2.0 layer replaces pythonfmu's linux64 binary (see native/rigidfmu_fmi2.c)
+        # our own FMI 2.0 layer replaces pythonfmu's binaries (see native/rigidfmu_fmi2.c)
+        own_members(fmu, name, 2, package)
         install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native"),
                          {RECORD_NAME: record} if record is not None else None)
         add_documentation(fmu, name, 2, preset)
@@ -341,7 +304,8 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Prese
                                          project_files=[tmp / package, requirements],
                                          needsExecutionTool=False, canGetAndSetFMUState=True,
                                          canSerializeFMUState=True))
-        # our own FMI 3.0 layer replaces pythonfmu3's x86_64-linux binary
+        # our own FMI 3.0 layer replaces pythonfmu3's binaries and C++ sources
+        own_members(fmu, name, 3, package)
         install_into_fmu(fmu, name, wrapper or compile_wrapper(tmp / "native", fmi=3),
                          {RECORD_NAME: record} if record is not None else None, fmi=3)
         for platform, so in sorted((cross or {}).items()):
@@ -394,19 +358,23 @@ def doc_with_tables(text: str) -> str:
 
 
 def build_all(dest: Path = DEFAULT_DEST, names=None, record_python: bool = True,
-              fmi3: bool = False, platforms: str = "auto") -> list[Path]:
+              fmi3: bool = False, platforms: str = "auto", portable: bool = False) -> list[Path]:
     """Build the FMUs (``fmi3``: the FMI 3.0 variants, into dest/fmi3/); record_python: store
     this interpreter in them (the zero-set-up Python of C hosts on this machine; its paths are
     the only machine-specific bytes of the FMUs); platforms: the FMI 3.0 FMUs' other CPUs
-    (:func:`cross_wrappers`)."""
+    (:func:`cross_wrappers`); portable: FMUs to hand to other machines (no record, and each
+    checked to hold no path of this machine: check_portable)."""
+    record_python = record_python and not portable
     record = python_record(sys.executable, tuple(requirement_names())) if record_python else None
     with tempfile.TemporaryDirectory(prefix="build_native_") as tmp:
         wrapper = compile_wrapper(Path(tmp), fmi=3 if fmi3 else 2)
         if fmi3:
             cross = cross_wrappers(Path(tmp), platforms, note=lambda text: print(text, file=sys.stderr))
-            return [build_fmi3(name, dest / FMI3_SUBDIR, wrapper=wrapper, record=record, cross=cross)
-                    for name in (names or MODELS_FMI3)]
-        return [build_fmu(name, dest, wrapper, record) for name in (names or MODELS)]
+            built = [build_fmi3(name, dest / FMI3_SUBDIR, wrapper=wrapper, record=record, cross=cross)
+                     for name in (names or MODELS_FMI3)]
+        else:
+            built = [build_fmu(name, dest, wrapper, record) for name in (names or MODELS)]
+    return [check_portable(fmu) for fmu in built] if portable else built
 
 
 def main(argv=None) -> int:
@@ -416,10 +384,13 @@ def main(argv=None) -> int:
     parser.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="output folder")
     parser.add_argument("--docs", action="store_true",
                         help="regenerate the variable tables in docs/models.md instead of building")
+    parser.add_argument("--portable", action="store_true",
+                        help="FMUs to hand to other machines: no record of this interpreter "
+                             "(resources/" + RECORD_NAME + "), and the build fails if any member "
+                             "holds a path of this machine; C hosts then need RIGIDFMU_PYTHON or a "
+                             "python3 with numpy on PATH")
     parser.add_argument("--no-python-record", action="store_true",
-                        help="do not store this interpreter in the FMUs (resources/" + RECORD_NAME
-                             + "): for FMUs handed to other machines without this machine's "
-                             "paths; C hosts then need RIGIDFMU_PYTHON or a python3 with numpy")
+                        help="do not store this interpreter in the FMUs (part of --portable)")
     parser.add_argument("--no-ssp", action="store_true",
                         help="do not write <dest>/Detumble.ssp (the Satellite + Detumbler loop as "
                              "an SSP 1.0 package, written when both FMUs are built)")
@@ -443,14 +414,15 @@ def main(argv=None) -> int:
             parser.error(f"no FMI 3.0 variant of {', '.join(missing)}: there are "
                          f"{', '.join(MODELS_FMI3)}")
         for fmu in build_all(args.dest, args.models or None, not args.no_python_record, fmi3=True,
-                             platforms=args.platforms):
+                             platforms=args.platforms, portable=args.portable):
             print(f"built {fmu}")
         return 0
     if args.docs:
         MODELS_DOC.write_text(doc_with_tables(MODELS_DOC.read_text()))
         print(f"updated the variable tables in {MODELS_DOC}")
         return 0
-    built = build_all(args.dest, args.models or None, record_python=not args.no_python_record)
+    built = build_all(args.dest, args.models or None, record_python=not args.no_python_record,
+                      portable=args.portable)
     for fmu in built:
         print(f"built {fmu}")
     loop = {"Satellite", "Detumbler"} <= {f.stem for f in built}
