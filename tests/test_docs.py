@@ -16,6 +16,7 @@ parse as shell (``bash -n``). Then, per simple command:
   SSP package the build writes under build/, or one the page says an earlier command writes there,
   anything under results/), or is an output the command writes;
   placeholders (``path/to/…``, ``<…>``, ``~``, ``$VAR``, ``BEFORE_DIR``) are not files;
+- a usage synopsis (``X [--option] [FILE]``) is checked for its program only;
 - other programs (``export``, ``git``, ``fmusim`` …), and programs whose command line is not
   argparse's (they could not be stopped before the job), are only parsed as shell.
 
@@ -326,6 +327,8 @@ def check(shown: list[Shown]) -> dict[Shown, list[str]]:
         for words in simple_commands(s.text):
             targets, found = targets_of(words, scripts, dev, products | written)
             problems[s] += found
+            if any(w.startswith("[") for w in words):
+                continue                           # a usage synopsis ([--option] [FILE]): not run
             for target in targets:
                 problems[s] += path_problems(target["argv"], products | written)
                 pending.append((s, target))
@@ -388,6 +391,7 @@ python3 dev.py nosuchcommand
 .venv/bin/fmpy info build/Satelite.fmu
 .venv/bin/python -m scenarios.no_such_module --help
 .venv/bin/rigidfmu-validate --list    # fine
+.venv/bin/rigidfmu-build [--fmi3] [--dest DIR]
 ```
 
     .venv/bin/rigidfmu-build \\
@@ -409,17 +413,18 @@ def test_the_checks_find_what_is_wrong(tmp_path):
     assert [(s.line, s.text) for s in shown] == [
         (4, "python3 dev.py nosuchcommand"), (5, ".venv/bin/rigidfmu-build --no-such-option"),
         (6, ".venv/bin/fmpy info build/Satelite.fmu"), (7, ".venv/bin/python -m scenarios.no_such_module --help"),
-        (8, ".venv/bin/rigidfmu-validate --list    # fine"), (11, ".venv/bin/rigidfmu-build --dest build/x --fmi3"),
-        (16, "python3 dev.py test tests/test_no_such_file.py"), (20, ".venv/bin/python no/such/script.py")]
+        (8, ".venv/bin/rigidfmu-validate --list    # fine"), (9, ".venv/bin/rigidfmu-build [--fmi3] [--dest DIR]"),
+        (12, ".venv/bin/rigidfmu-build --dest build/x --fmi3"),
+        (17, "python3 dev.py test tests/test_no_such_file.py"), (21, ".venv/bin/python no/such/script.py")]
     problems = check(shown)
     verdicts = {s.line: " ".join(p) for s, p in problems.items()}
     assert "dev.py has no command" in verdicts[4]
     assert "does not take these arguments" in verdicts[5] and "--no-such-option" in verdicts[5]
     assert "build/Satelite.fmu: the build writes no such file" in verdicts[6]
     assert "no module scenarios.no_such_module" in verdicts[7]
-    assert verdicts[8] == "" and verdicts[11] == ""
-    assert "tests/test_no_such_file.py: no such file" in verdicts[16]
-    assert "no/such/script.py: no such script" in verdicts[20]
+    assert verdicts[8] == "" and verdicts[9] == "" and verdicts[12] == ""
+    assert "tests/test_no_such_file.py: no such file" in verdicts[17]
+    assert "no/such/script.py: no such script" in verdicts[21]
     assert "docs/sample.md:4: python3 dev.py nosuchcommand" in report(problems)
 
 
