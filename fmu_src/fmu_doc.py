@@ -6,7 +6,7 @@ rows the adapters register and write into modelDescription.xml; the value refere
 GUID / instantiation token are read from the model description the build just wrote. The
 refusal messages on the page are produced by the checks the FMU runs (the table's
 ``Var.check``, the model's ``validate``, the lifecycle's step and experiment checks), called on
-bad values here. The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
+bad values (fmu_doc_refusals.py). The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
 no script, no reference outside itself; it holds no date, so the same sources give the same bytes.
 """
 from __future__ import annotations
@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from rigidfmu import __version__
-from rigidfmu.fmi.errors import FmuError
 from rigidfmu.fmi.lifecycle import TableLifecycle
 from rigidfmu.fmi.table import DIMS, Var, expand, scalar_name
+
+from fmu_doc_refusals import as_text, bad_value, lifecycle_refusals, model_refusals, table_refusal
 
 MEMBER = "documentation/index.html"
 ICON_MEMBER = {2: "model.png", 3: "terminalsAndIcons/icon.png"}   # FMI 2.0 sec. 2.3; FMI 3.0 sec. 2.5
@@ -88,26 +89,6 @@ Dormand–Prince 5(4) or Taylor series integrate it.</p>
 ExitInitializationMode and whenever an output is read, so a value read right after setting ω
 is the torque for that ω.</p>
 """,
-}
-
-# model-specific refusals shown on the page: (what is wrong, parameters that make it so); the
-# message is the one the model's validate() raises for them (a case it no longer refuses stops
-# the build, so the page cannot promise a refusal the FMU does not make)
-MODEL_CHECKS = {
-    "Satellite": [
-        ("the start inside the Earth", {"r0": (6.0e6, 0.0, 0.0)}),
-        ("a zero quaternion", {"q0": (0.0, 0.0, 0.0, 0.0)}),
-        ("an inertia no body has", {"inertia_from_geometry": False,
-                                    "J_body": (1.0, 1.0, 3.0, 0.0, 0.0, 0.0)}),
-        ("a gravitational parameter that underflows", {"G": 1e-200, "M_earth": 1e-200}),
-        ("masses and lengths whose inertia overflows", {"m": 1e300, "l": 1e300}),
-    ],
-    "Spinner": [
-        ("an inertia no body has", {"inertia_from_geometry": False,
-                                    "J_body": (1.0, 1.0, 3.0, 0.0, 0.0, 0.0)}),
-        ("masses and lengths whose inertia overflows", {"m": 1e300, "radius": 1e300, "L": 1e300}),
-    ],
-    "Detumbler": [],
 }
 
 # start values the "how to run it" examples set
@@ -199,101 +180,6 @@ def _identity(model_description: bytes) -> tuple[str, str]:
     return "instantiationToken", root.get("instantiationToken", "")
 
 
-# --- refusals: the FMU's own checks on bad values -----------------------------------------------
-
-def _bad_value(var: Var):
-    """A value the table refuses for ``var``, or None if only non-finite values are."""
-    if var.allowed is not None:
-        lo = int(var.min if var.min is not None else min(var.allowed))
-        hi = int(var.max if var.max is not None else max(var.allowed))
-        return next((v for v in range(lo, hi + 1) if v not in var.allowed), hi + 1)
-    if var.min is not None:
-        return (float(var.min) if var.type == "Real" else int(var.min)) if var.min_open else (
-            var.min - 1.0 if var.type == "Real" else int(var.min) - 1)
-    if var.max is not None:
-        return var.max + 1.0 if var.type == "Real" else int(var.max) + 1
-    return None
-
-
-def _refusal(var: Var, value) -> str:
-    name = scalar_name(var, expand(var)[0][1])
-    try:
-        var.check(name, value)
-    except ValueError as exc:
-        return str(exc)
-    raise RuntimeError(f"the table accepts {name} = {value!r}, which the page would call refused")
-
-
-def _model_mixin(cls):
-    """The model's own class in the MRO of an FMI class (the one of rigidfmu.models)."""
-    for klass in cls.__mro__:
-        if klass.__module__.split(".")[-2:-1] == ["models"] and "validate" in vars(klass):
-            return klass
-    return None
-
-
-def model_refusals(cls, info: ModelInfo) -> list[tuple[str, str, str]]:
-    """(what, the values, the message) of each MODEL_CHECKS case, from the model's validate()."""
-    mixin = _model_mixin(cls)
-    out = []
-    rows = {v.name: v for v in info.variables}
-    for what, values in MODEL_CHECKS[info.base]:
-        if mixin is None:
-            raise RuntimeError(f"{cls.__name__}: no model class with validate() to check {what}")
-        probe = mixin()
-        for var in info.variables:
-            if var.causality in ("parameter", "input"):
-                setattr(probe, var.name, var.initial_value())
-        for name, value in values.items():
-            setattr(probe, name, dataclasses.replace(rows[name], start=value).initial_value())
-        try:
-            with np.errstate(all="ignore"):      # the overflow cases overflow on purpose
-                mixin.validate(probe)
-        except FmuError as exc:
-            shown = ", ".join(f"{k} = {_shown(v)}" for k, v in values.items())
-            out.append((what, shown, str(exc)))
-            continue
-        raise RuntimeError(f"{info.name}: the model accepts {values} ({what}), which the page "
-                           f"would call refused")
-    return out
-
-
-def _shown(value) -> str:
-    if isinstance(value, tuple):
-        return "(" + ", ".join(_shown(v) for v in value) + ")"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value)
-
-
-def lifecycle_refusals(fmi: int) -> list[tuple[str, str, str]]:
-    """(call, what, the message) of the lifecycle's own checks of the calls' arguments."""
-    prefix = f"fmi{fmi}"
-
-    class Probe(TableLifecycle):
-        FMI = prefix
-
-    probe = Probe()
-    probe.time, probe.tolerance = 0.0, TableLifecycle.DEFAULT_TOLERANCE
-    cases = [
-        ("fmi2SetupExperiment" if fmi == 2 else "fmi3EnterInitializationMode", "tolerance = 0.1",
-         lambda: probe.setup_experiment(0.0, None, 0.1)),
-        (f"{prefix}DoStep", "communicationStepSize = 0",
-         lambda: probe._check_step_args(0.0, 0.0)),
-        (f"{prefix}DoStep", "currentCommunicationPoint = 5 at t = 0",
-         lambda: probe._check_step_args(5.0, 0.1)),
-    ]
-    out = []
-    for call, what, run in cases:
-        try:
-            run()
-        except FmuError as exc:
-            out.append((call, what, str(exc)))
-            continue
-        raise RuntimeError(f"the lifecycle accepts {what} at {call}")
-    return out
-
-
 # --- the page -------------------------------------------------------------------------------------
 
 def _e(text) -> str:
@@ -355,7 +241,7 @@ def _refusals_section(cls, info: ModelInfo) -> str:
     for var in info.variables:
         if var.causality not in ("parameter", "input") or var.type == "Boolean":
             continue
-        bad = _bad_value(var)
+        bad = bad_value(var)
         if bad is None:
             finite_only.append(var)
         else:
@@ -370,14 +256,14 @@ messages below are the FMU's own, produced by its checks on these values.</p>
 <tbody>"""]
     for var, bad in ranged:
         name = scalar_name(var, expand(var)[0][1])
-        out.append(f"<tr><td><code>{_e(name)}</code></td><td><code>{_e(_shown(bad))}</code></td>"
-                   f"<td><code>{error}</code></td><td><code>{_e(_refusal(var, bad))}</code></td></tr>")
+        out.append(f"<tr><td><code>{_e(name)}</code></td><td><code>{_e(as_text(bad))}</code></td>"
+                   f"<td><code>{error}</code></td><td><code>{_e(table_refusal(var, bad))}</code></td></tr>")
     if finite_only:
         var = finite_only[0]
         names = ", ".join(f"<code>{_e(v.name)}</code>" for v in finite_only)
         out.append(f"<tr><td>{names}</td><td><code>nan</code>, <code>inf</code></td>"
                    f"<td><code>{error}</code></td>"
-                   f"<td><code>{_e(_refusal(var, math.nan))}</code></td></tr>")
+                   f"<td><code>{_e(table_refusal(var, math.nan))}</code></td></tr>")
     out.append("</tbody>\n</table>")
     checks = model_refusals(cls, info)
     if checks:
