@@ -12,7 +12,6 @@ the SSP package's, and cross-check presets of both versions.
 from __future__ import annotations
 
 import io
-import math
 import re
 import struct
 import subprocess
@@ -187,7 +186,6 @@ def test_the_page_lists_every_variable_as_the_model_description_does(archives):
     for label, data in archives.items():
         members = _members(data)
         xml = members["modelDescription.xml"]
-        fmi = _fmi(xml)
         expected = xml_variables(xml)
         page = parse(members[PAGE])
         rows = [r for r in page.rows if r]              # the header row has no td
@@ -208,7 +206,7 @@ def test_the_page_lists_every_variable_as_the_model_description_does(archives):
             if v["start"] is None:
                 assert row["start"] == "", where
             else:
-                _same_start(row["start"], v["start"], v["type"], fmi, where)
+                _same_start(row["start"], v["start"], v["type"], where)
             if " or " in rng:                          # a set of values, within min and max
                 allowed = [float(a) for a in rng.split(" or ")]
                 assert v["min"] is None or min(allowed) >= float(v["min"]), (where, rng)
@@ -221,15 +219,12 @@ def test_the_page_lists_every_variable_as_the_model_description_does(archives):
                 assert f"<= {float(v['max']):g}" in rng, (where, rng)
 
 
-def _same_start(shown: str, written: str, kind: str, fmi: int, where):
+def _same_start(shown: str, written: str, kind: str, where):
     a, b = shown.split(), written.split()
     assert len(a) == len(b), where
     for x, y in zip(a, b):
         if kind in ("Real", "Float64"):
-            # pythonfmu writes FMI 2.0 starts with 16 significant digits (%.16g), which does not
-            # round-trip every double; the page shows the exact start (repr), as FMI 3.0's XML does
-            assert (float(x) == float(y)) if fmi == 3 else math.isclose(float(x), float(y), rel_tol=1e-15,
-                                                                       abs_tol=0.0), (where, x, y)
+            assert float(x) == float(y), (where, x, y)      # both the exact double (repr)
         else:
             assert x == y, (where, x, y)
 

@@ -265,8 +265,12 @@ class TableSlave(TableLifecycle, Fmi2Slave):
         used_units = []
         variables = root.find("ModelVariables")
         for sv in variables.findall("ScalarVariable"):
-            var, _ = rows[sv.get("name")]
+            var, idx = rows[sv.get("name")]
             typed = sv.find(var.type)
+            if var.type == "Real" and typed.get("start") is not None:
+                # pythonfmu writes %.16g, which does not round-trip every double; repr does
+                value = var.initial_value()
+                typed.set("start", repr(float(value[idx] if idx else value)))
             if var.unit is not None:
                 typed.set("unit", var.unit)
                 if var.unit not in used_units:
