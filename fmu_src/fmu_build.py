@@ -180,16 +180,15 @@ def documentation_members(names, description: bytes, name: str, fmi: int,
                           preset: Preset | None = None) -> dict:
     """{member: bytes} of documentation/index.html and the icon (model.png in FMI 2.0,
     terminalsAndIcons/icon.png in FMI 3.0) of the FMU whose members are ``names`` and whose model
-    description is ``description``: the page names its binaries/ folders and value references."""
+    description is ``description``: the page names its binaries, its sources and its value references."""
     import fmu_doc
     import fmu_icon
 
     cls, info = model_info(name, fmi, preset)
-    platforms = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
     icon = fmu_icon.icon(info.base)
     page = fmu_doc.documentation(cls, info, description, icon,
                                  fmu_doc.supported_pythons(HERE / "native" / "pyembed.h"),
-                                 requirement_names(), platforms)
+                                 requirement_names(), names)
     return {fmu_doc.MEMBER: page, fmu_doc.ICON_MEMBER[fmi]: icon}
 
 

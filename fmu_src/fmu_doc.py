@@ -398,6 +398,69 @@ a Python without numpy is named with the command that installs it.</li>
 """
 
 
+# what the binaries/ folders hold (a folder not named here is listed without its CPU)
+PLATFORM_NAMES = {"linux64": "Linux, x86_64", "x86_64-linux": "Linux, x86_64",
+                  "aarch64-linux": "Linux, 64-bit ARM (aarch64)"}
+
+
+def binaries(members) -> list[str]:
+    """The binary members (binaries/<platform>/<file>) of an FMU whose members are ``members``."""
+    return sorted(n for n in members if n.startswith("binaries/") and n.count("/") >= 2
+                  and not n.endswith("/"))
+
+
+def _platforms_section(info: ModelInfo, members, model_description: bytes) -> str:
+    """The binaries the FMU carries and how an importer builds one for another platform from the
+    FMU's own sources/: both read from its members and model description."""
+    fmi, root = info.fmi, ET.fromstring(model_description)
+    ident = root.find("CoSimulation").get("modelIdentifier")
+    rows = "".join(f"<tr><td><code>{_e(n.split('/')[1])}</code></td><td><code>{_e(n)}</code></td>"
+                   f"<td>{_e(PLATFORM_NAMES.get(n.split('/')[1], ''))}</td></tr>\n" for n in binaries(members))
+    out = [f"""<h2 id="platforms">Platforms and building from the sources</h2>
+<table class="platforms">
+<thead><tr><th>platform</th><th>binary</th><th>system, CPU</th></tr></thead>
+<tbody>
+{rows}</tbody>
+</table>"""]
+    sources = sorted(n for n in members if n.startswith("sources/") and not n.endswith("/"))
+    c_files = [n for n in sources if n.endswith(".c")]
+    if not c_files:
+        out.append("<p>The FMU carries no sources: it runs on the platforms above only.</p>")
+        return "\n".join(out)
+    listed = [f.get("name") for f in root.iterfind("CoSimulation/SourceFiles/File")]
+    if fmi == 2 and listed:
+        where = "the model description lists the C files in <code>&lt;SourceFiles&gt;</code>"
+    elif fmi == 3 and "sources/buildDescription.xml" in members:
+        where = "<code>sources/buildDescription.xml</code> lists the C files"
+    else:
+        where = "no build description lists them"
+    names = ", ".join(f"<code>{_e(n)}</code>" for n in sources)
+    if fmi == 2:
+        target = f"binaries/linux64/{ident}.so"
+        note = ("FMI 2.0 names no CPU: a 64-bit Linux of any CPU loads <code>binaries/linux64/</code> "
+                "(fmpy does), so on 64-bit ARM this replaces the x86_64 binary of the unzipped copy.")
+    else:
+        target = f"binaries/$PLATFORM/{ident}.so"
+        note = ("FMI 3.0 names the platform <code>&lt;CPU&gt;-linux</code> on Linux (<code>uname -m</code> "
+                "gives the CPU's name, e.g. <code>aarch64</code>, <code>riscv64</code>).")
+    commands = ['FMI_HEADERS=$(python3 -c "import fmpy, os; print(os.path.dirname(fmpy.__file__))")/c-code']
+    if fmi == 3:
+        commands.append("PLATFORM=$(uname -m)-linux")
+    commands.append(f"mkdir -p {target.rsplit('/', 1)[0]}")
+    commands.append(f'cc -shared -fPIC -O2 -pthread -I"$FMI_HEADERS" -Isources {" ".join(c_files)} '
+                    f"-o {target} -ldl")
+    out.append(f"""<p>For a platform not above, an importer builds the binary from the FMU's own C
+sources ({names}; {where}, as the standard defines). They need no Python header and no libpython,
+and compile with C11; the FMI headers (<code>fmi{fmi}Functions.h</code> and those it includes) are
+the importer's, e.g. fmpy's <code>c-code</code> folder. In the folder of the unzipped FMU:</p>
+<pre>{_e(chr(10).join(commands))}</pre>
+<p class="note">{note} <code>-ldl</code> matters for glibc older than 2.34 only.</p>
+<p>fmpy builds the same binary with CMake from that source list: <code>fmpy compile
+{_e(info.name)}.fmu</code> adds the binary of the machine it runs on to the FMU; in Python,
+<code>fmpy.build.build_platform_binary(unzipped_folder)</code>.</p>""")
+    return "\n".join(out)
+
+
 def _naming(info: ModelInfo) -> str:
     """How vectors and matrices appear, with this model's own names as the examples."""
     vector = next((v for v in info.variables if v.shape in ("vec3", "vec4")), None)
@@ -415,11 +478,12 @@ def _naming(info: ModelInfo) -> str:
 
 
 def documentation(cls, info: ModelInfo, model_description: bytes, icon_png: bytes,
-                  pythons: str, requirements: dict, platforms: list[str]) -> bytes:
+                  pythons: str, requirements: dict, members) -> bytes:
     """The bytes of documentation/index.html for the FMU ``info`` describes; ``cls``: its FMI class
     (the model's checks run on it), ``model_description``: the FMU's modelDescription.xml,
-    ``platforms``: the binaries/ folders it holds."""
+    ``members``: the names of its other members (its binaries/ and sources/ are named on the page)."""
     refs = value_references(model_description)
+    platforms = sorted({n.split("/")[1] for n in binaries(members)})
     identity = _identity(model_description)
     version = "2.0" if info.fmi == 2 else "3.0"
     exp = info.experiment
@@ -428,7 +492,8 @@ def documentation(cls, info: ModelInfo, model_description: bytes, icon_png: byte
     if info.name != info.base:
         subtitle += f" · the {info.base} model with its own start values and experiment"
     sections = [("model", "The model"), ("variables", "Variables"), ("experiment", "Default experiment"),
-                ("refusals", "Refusals"), ("running", "Running it"), ("python", "The Python it needs")]
+                ("refusals", "Refusals"), ("running", "Running it"), ("python", "The Python it needs"),
+                ("platforms", "Platforms and sources")]
     nav = "".join(f'<li><a href="#{k}">{_e(t)}</a></li>' for k, t in sections)
     naming = _naming(info)
     page = f"""<!DOCTYPE html>
@@ -470,6 +535,7 @@ outputs are read only.</p>
 {_refusals_section(cls, info)}
 <h2 id="running">Running it</h2>
 {_running_section(info, identity, pythons, requirements, platforms)}
+{_platforms_section(info, members, model_description)}
 <footer>Written by the build from the variable table that also generates
 <code>modelDescription.xml</code>; the model description is the authority on every value here.</footer>
 </main>

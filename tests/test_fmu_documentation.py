@@ -11,9 +11,13 @@ the SSP package's, and cross-check presets of both versions.
 """
 from __future__ import annotations
 
+import html
 import io
+import os
 import re
+import shutil
 import struct
+import sys
 import subprocess
 import zipfile
 import zlib
@@ -21,7 +25,9 @@ from html.parser import HTMLParser
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+import numpy as np
 import pytest
+from fmpy import simulate_fmu
 
 import fmu_build
 import fmu_icon
@@ -29,6 +35,7 @@ from fmu_run import built_once
 from rigidfmu_crosscheck import cases, fmus
 from system_packages import require_debian
 
+ROOT = Path(__file__).resolve().parents[1]
 PAGE = "documentation/index.html"
 ICON = {2: "model.png", 3: "terminalsAndIcons/icon.png"}
 VOID = {"area", "base", "br", "col", "embed", "hr", "img", "input", "link", "meta", "source",
@@ -335,6 +342,100 @@ def test_the_refusals_on_the_page_are_the_fmus_own(satellite_fmu):
     status, log = refused(satellite_fmu, start={"r0[1]": 6.0e6, "r0[2]": 0.0, "r0[3]": 0.0})
     message = "r0 = [6000000.0, 0.0, 0.0] is invalid: |r0| = 6e+06 m must be &gt; R_earth"
     assert status == 3 and message in page and message.replace("&gt;", ">") in log
+
+
+# --- the platforms it carries, and building another's binary from its sources ---------------------
+
+def platform_section(page: bytes) -> dict:
+    """What the page's "Platforms and sources" section names: the binaries in its table, the
+    sources in its text, the commands of its build (unescaped), the rest of its text."""
+    text = page.decode("utf-8")
+    section = text[text.index('<h2 id="platforms">'):text.index("<footer")]
+    pre = re.search(r"<pre>(.*?)</pre>", section, re.S)
+    return dict(binaries=re.findall(r"<tr><td><code>[^<]+</code></td><td><code>([^<]+)</code></td>", section),
+                sources=re.findall(r"<code>(sources/[^<]+)</code>", section.split("<pre>")[0]),
+                commands=html.unescape(pre.group(1)).splitlines() if pre else [],
+                text=html.unescape(re.sub(r"<[^>]+>", "", section)))
+
+
+def _docs_cc_line(fmi: int) -> str:
+    """The cc line docs/fmu-contents.md gives (test_fmu_contents runs it) for the FMI 2.0 or 3.0 Satellite."""
+    folder = "linux64" if fmi == 2 else "x86_64-linux"
+    text = (ROOT / "docs" / "fmu-contents.md").read_text()
+    return re.search(rf"^ *(cc .* -o binaries/{folder}/Satellite\.so .*)$", text, re.M).group(1)
+
+
+def test_the_page_names_the_fmus_binaries_and_how_to_build_one_from_its_own_sources(archives):
+    for label, data in archives.items():
+        members = _members(data)
+        xml = members["modelDescription.xml"]
+        fmi = _fmi(xml)
+        ident = ET.fromstring(xml).find("CoSimulation").get("modelIdentifier")
+        found = platform_section(members[PAGE])
+        binaries = sorted(n for n in members if n.startswith("binaries/") and not n.endswith("/"))
+        assert found["binaries"] == binaries and binaries, label
+        sources = sorted(n for n in members if n.startswith("sources/") and not n.endswith("/"))
+        c_files = [n for n in sources if n.endswith(".c")]
+        assert sorted(set(found["sources"])) == sources and len(c_files) == 3, (label, found["sources"])
+        # the cc line of docs/fmu-contents.md with this FMU's own C files and identifier
+        target = f"binaries/linux64/{ident}.so" if fmi == 2 else f"binaries/$PLATFORM/{ident}.so"
+        cc = _docs_cc_line(fmi).replace("sources/*.c", " ".join(c_files))
+        cc = re.sub(r"-o \S+", f"-o {target}", cc)
+        assert found["commands"][-2:] == [f"mkdir -p {target.rsplit('/', 1)[0]}", cc], (label, found["commands"])
+        assert found["commands"][0].startswith("FMI_HEADERS=$(python3 -c "), label
+        assert ("PLATFORM=$(uname -m)-linux" in found["commands"]) == (fmi == 3), label
+        # the source list in the standard's place, as the page says
+        if fmi == 2:
+            listed = [f.get("name") for f in ET.fromstring(xml).iterfind("CoSimulation/SourceFiles/File")]
+            assert sorted(f"sources/{n}" for n in listed) == c_files, label
+            assert "<SourceFiles>" in found["text"], label
+        else:
+            assert "sources/buildDescription.xml" in members, label
+            assert "sources/buildDescription.xml lists the C files" in found["text"], label
+        assert f"fmpy compile {Path(label.split('!')[-1]).stem}.fmu" in " ".join(found["text"].split()), label
+        assert "build_platform_binary" in found["text"], label
+
+
+def test_the_platform_section_follows_the_members_it_is_given(fmi3_dir):
+    """Not a fixed text: without its aarch64 binary the page names x86_64-linux only; without its
+    sources it says there are none and gives no build."""
+    members = _members((fmi3_dir / "Spinner.fmu").read_bytes())
+    xml = members["modelDescription.xml"]
+    names = [n for n in members if n not in (PAGE, ICON[3])]
+    assert "binaries/aarch64-linux/Spinner.so" in names
+    fewer = fmu_build.documentation_members([n for n in names if "aarch64" not in n], xml, "Spinner", 3)
+    assert platform_section(fewer[PAGE])["binaries"] == ["binaries/x86_64-linux/Spinner.so"]
+    bare = platform_section(fmu_build.documentation_members(
+        [n for n in names if not n.startswith("sources/")], xml, "Spinner", 3)[PAGE])
+    assert bare["commands"] == [] and bare["sources"] == [] and "carries no sources" in bare["text"]
+
+
+@pytest.mark.parametrize("which", ["Satellite.fmu", "fmi3/Spinner.fmu"])
+def test_the_pages_build_commands_make_a_binary_that_runs_as_the_shipped_one(which, build_dir, fmi3_dir,
+                                                                             tmp_path):
+    """The commands on the page, run by a shell in the unzipped FMU whose binaries/ were deleted,
+    build the binary of this machine; the FMU then gives the shipped binary's outputs bit for bit."""
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc) on PATH")
+    fmu = build_dir / which if "/" not in which else fmi3_dir / which.split("/")[1]
+    shipped, rebuilt = tmp_path / "shipped", tmp_path / "rebuilt"
+    for folder in (shipped, rebuilt):
+        with zipfile.ZipFile(fmu) as z:
+            z.extractall(folder)
+    shutil.rmtree(rebuilt / "binaries")
+    commands = platform_section((rebuilt / PAGE).read_bytes())["commands"]
+    # the page's python3 is one with fmpy: this test's interpreter first on PATH
+    env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    done = subprocess.run(["bash", "-e", "-c", "\n".join(commands)], cwd=rebuilt, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    built = sorted(str(p.relative_to(rebuilt)) for p in (rebuilt / "binaries").rglob("*.so"))
+    folder = "linux64" if "/" not in which else f"{os.uname().machine}-linux"
+    assert built == [f"binaries/{folder}/{fmu.stem}.so"], built
+    results = [simulate_fmu(str(d), stop_time=1.0, output_interval=0.1) for d in (shipped, rebuilt)]
+    assert results[0].dtype.names == results[1].dtype.names
+    for name in results[0].dtype.names:
+        assert np.array_equal(results[0][name], results[1][name]), name
 
 
 # --- a real browser -------------------------------------------------------------------------------
