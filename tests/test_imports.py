@@ -12,15 +12,11 @@ import sys
 import tomllib
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 # source folder -> the package name its top level installs as ("": its files and packages are
 # top-level modules); the mapping of pyproject.toml's package-dir
 SOURCE_ROOTS = {ROOT / "fmu_src": "", ROOT / "fmu_src" / "native": "", ROOT / "scenarios": "rigidfmu_scenarios"}
 MAX_LINES = 600
-# over the limit and being split (by another change): allowed here until that lands
-BEING_SPLIT = {"fmu_src/rigidfmu/core/taylor_attitude.py"}
 
 
 def project_modules() -> dict[str, Path]:
@@ -153,14 +149,8 @@ def _lines(path: Path) -> int:
 
 def test_every_module_is_at_most_600_lines():
     over = {str(p.relative_to(ROOT)): _lines(p) for p in project_modules().values()
-            if _lines(p) > MAX_LINES and str(p.relative_to(ROOT)) not in BEING_SPLIT}
+            if _lines(p) > MAX_LINES}
     assert not over, f"modules over {MAX_LINES} lines (split them by job): {over}"
-
-
-@pytest.mark.xfail(strict=False, reason="being split into modules of at most 600 lines")
-@pytest.mark.parametrize("module", sorted(BEING_SPLIT))
-def test_a_module_being_split_is_at_most_600_lines(module):
-    assert _lines(ROOT / module) <= MAX_LINES
 
 
 def _pyproject() -> dict:
