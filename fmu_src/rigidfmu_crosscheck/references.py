@@ -430,8 +430,8 @@ class LagrangeTop:
         b = psd0 * s0 ** 2 + a * u0
         beta = 2 * self.mgL / self.I1
         alpha = thd0 ** 2 + (psd0 * s0) ** 2 + beta * u0
-        roots = sorted(c.re(x) for x in c.polyroots([beta, -(alpha + a * a), 2 * a * b - beta,
-                                                      alpha - b * b], maxsteps=200, extraprec=200))
+        roots = sorted(c.re(x) for x in c.polyroots([alpha - b * b, 2 * a * b - beta, -(alpha + a * a), beta],
+                                                     asc=True, maxsteps=200, extraprec=200))
         u1, u2, u3 = roots
         slack = c.mpf(10) ** -30      # u0 is a root when released at rest in theta
         if not (-1 < u1 and u1 - slack <= u0 <= u2 + slack and u2 < 1 < u3) or u2 - u1 < slack:
