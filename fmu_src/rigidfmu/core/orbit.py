@@ -30,15 +30,21 @@ _BISECTIONS = 200
 
 
 def periapsis_radius(r, v, mu: float) -> float:
-    """r_p = a (1 - e) of the Kepler orbit through (r, v) (0 for a radial one)."""
-    h = cross(r, v)
-    e_vec = cross(v, h) / mu - r / float(np.linalg.norm(r))
-    return float(h @ h) / mu / (1.0 + float(np.linalg.norm(e_vec)))
+    """r_p = a (1 - e) of the Kepler orbit through (r, v) (0 for a radial one).
+
+    A state near the end of the float range (|r|, |v| or 1/mu) overflows here to inf or NaN,
+    without numpy's warning (a NaN rules no impact out: first_impact then searches)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        h = cross(r, v)
+        e_vec = cross(v, h) / mu - r / float(np.linalg.norm(r))
+        return float(h @ h) / mu / (1.0 + float(np.linalg.norm(e_vec)))
 
 
 def orbit_period(r, v, mu: float) -> float:
-    """Period of the Kepler orbit through (r, v); inf for an open one."""
-    alpha = 2.0 / float(np.linalg.norm(r)) - float(v @ v) / mu
+    """Period of the Kepler orbit through (r, v); inf for an open one (also where |v|^2 / mu
+    overflows, without numpy's warning)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        alpha = 2.0 / float(np.linalg.norm(r)) - float(v @ v) / mu
     return 2.0 * math.pi / (math.sqrt(mu) * alpha ** 1.5) if alpha > 0.0 else math.inf
 
 

@@ -176,7 +176,11 @@ class SpinnerDynamics:
         J = self.J
         self._flow_epoch = epoch    # kept for the FMU state: the flow is rebuilt from it
         try:
-            return flow_from_state(J[0, 0], J[2, 2], self.mgL, *epoch)
+            # the moments are numpy scalars: an extreme state overflows in the flow's set-up to
+            # inf or NaN, without numpy's warning on the host's stderr; the flow refuses what it
+            # cannot use as degenerate (the integrator takes over), the outputs' finite check the rest
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                return flow_from_state(J[0, 0], J[2, 2], self.mgL, *epoch)
         except DegenerateTop:
             return False
 

@@ -253,8 +253,11 @@ class TableLifecycle:
         cached = self._dense
         if cached is None or cached[0] is not key:
             try:
-                sampler = self.dyn.exact_sampler()
-                dense, finish = sampler.dense_output(), sampler.finish
+                # (once per flow) extreme values overflow in the cells' rate bound to inf, which
+                # the cells refuse: numpy's warning is not for the host's stderr
+                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                    sampler = self.dyn.exact_sampler()
+                    dense, finish = sampler.dense_output(), sampler.finish
             except (ValueError, ArithmeticError):
                 dense = finish = None    # extreme values: the direct path reports what fails
             cached = self._dense = (key, dense, finish)
@@ -304,12 +307,17 @@ class TableLifecycle:
     def _initialize(self):
         """Body of ExitInitializationMode: check, validate, start, first outputs."""
         self._check(("parameter", "input"))
-        self.validate()
-        try:
-            self.start(self.time, self.tolerance)
-        except (ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
-            raise FmuError(f"{exc}{self.extreme_values_hint()}") from None
-        self.update_outputs()
+        # extreme parameter values overflow in the derived quantities (mass properties, the
+        # orbit's and the top's constants) to inf or NaN: validate refuses them by name, the
+        # finite checks below what passes it, through the FMI status and log; numpy's
+        # RuntimeWarning would only repeat that on the host's stderr
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            self.validate()
+            try:
+                self.start(self.time, self.tolerance)
+            except (ValueError, ArithmeticError) as exc:     # LinAlgError is a ValueError
+                raise FmuError(f"{exc}{self.extreme_values_hint()}") from None
+            self.update_outputs()
         self._check_finite(("calculatedParameter", "output"), f"at t = {self.time!r} s")
         self.initialized = True
         self._inputs_set()
