@@ -81,7 +81,8 @@ def test_satellite_frames_show_cube_and_arrows(sat_cases, tmp_path):
         assert _hue_fraction(p, *CUBE_HUE) > 0.005, "the cubes' faces are missing"
         assert _hue_fraction(p, 20, 35, 0.6) > 0.0005, "the angular momentum arrow is missing"
         assert _hue_fraction(p, 255, 290, 0.2) > 0.0005, "the omega arrow is missing"
-        w, h = Image.open(p).size
+        with Image.open(p) as im:
+            w, h = im.size
         assert w > 1.5 * h                           # two cases side by side
     assert _moved(first, last) > 0.005, "the satellites did not turn between t = 0 and 4 s"
 
