@@ -11,22 +11,28 @@ The modules, one job each: ``sweep_spec`` (the definition), ``sweep_reduce`` (th
 ``sweep_instance`` (one FMU instance that runs points), ``sweep_runner`` (the process the runs
 execute in), ``sweep_worker`` (the task on the workers: the payload's files, the runners, the
 limits), ``sweep_run`` (``run_sweep``: the runs serially, on a LocalCluster or on an existing
-Dask cluster), ``sweep_studies`` (the two standard studies and the speed and overhead
-measurements), this module (the command line; it re-exports the public names of the others).
+Dask cluster), ``sweep_dask`` (the Dask side of the client), ``sweep_slurm`` (workers as SLURM
+jobs), ``sweep_limits`` (inherited limits, how a runner ended), ``sweep_journal`` (rows on disk,
+resume), ``sweep_outcome`` (causes, summary, exit status), ``sweep_studies`` (the two standard
+studies and the speed and overhead measurements), ``sweep_scale`` (the scale benchmark), this
+module (the command line; it re-exports the public names of the others).
 
-What is guaranteed:
+What is guaranteed (docs/parameter-studies.md says it for users):
 - Every worker gets the FMU's bytes and the runner's sources with the tasks (the result of a task
   the scheduler can compute again, never data scattered to one worker), also a worker that joins
   or is restarted mid-sweep.  A runner loads each FMU once (by its SHA-256) and reuses the
   instance with ``fmi2Reset``.
-- A run that takes longer than ``--run-timeout`` (default 300 s) is killed with its runner and
-  becomes an error row "run exceeded the 300 s wall-clock limit"; a run that exhausts
-  ``--run-memory`` (default 4 GiB of address space, RLIMIT_AS of the runner) becomes an error row
-  "run exceeded the 4 GiB address-space limit ..."; a run the FMU refuses (``fmi2Error``) an error
-  row with the FMU's message.  None of these is retried.
+- Limits per run: ``--run-timeout`` (default 300 s) of wall-clock time and ``--run-memory``
+  (default 4 GiB) of address space, never above the RLIMIT_AS inherited where the runs
+  execute (said once; a runner is started there under it and loads the FMU before any run, and
+  the sweep stops with one error if that fails).  A run past a limit, or whose runner died (the
+  signal named), is an error row; a run the FMU refuses a "refused" row.  None is retried.
 - A worker that dies is replaced by its nanny and Dask reruns its tasks (they are pure: same key,
-  same row); the table is keyed by the run index and assembled sorted, so no row is lost or
-  duplicated (``_assemble`` fails loudly otherwise).
+  same row); rows are keyed by the run index, so no row is lost or duplicated.
+- Rows reach the journal (sweep_journal) as they arrive; the same command resumes a campaign
+  whose client or scheduler died, and the final table equals an uninterrupted ``--serial`` one.
+- The exit status follows one rule (sweep_outcome): 0 all rows ok or refused by the FMU, 1 runs
+  failed or none ok, 2 the sweep could not start, 3 it stopped before every run had a row.
 
 Reductions (the column name is the spec itself):
 
@@ -54,18 +60,23 @@ Command line (``python scenarios/studies/sweep.py -h``)::
                                              # workers as SLURM jobs (sweep_slurm, dask-jobqueue)
     ... --serial                             # no Dask at all (the same runner process)
     ... --run-timeout 60 --run-memory 2GiB   # per-run limits (defaults 300 s, 4 GiB; 0: none)
+    ... --fresh                              # discard STEM.journal.jsonl instead of resuming it
 """
+
 from __future__ import annotations
 
 import argparse
 import contextlib
 import re
+import signal
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from rigidfmu_scenarios.studies import sweep_slurm
+from rigidfmu_scenarios.studies.sweep_journal import journal_path
+from rigidfmu_scenarios.studies.sweep_outcome import CANNOT_RUN, INCOMPLETE, CannotRun, Incomplete, Tally
 from rigidfmu_scenarios.studies.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
                                     parse_reduction, recorded_variables, reduce_run, reduction_columns)
 from rigidfmu_scenarios.studies.sweep_run import (WORKER_MODULES, local_cluster, run_sweep,  # noqa: F401
@@ -74,8 +85,8 @@ from rigidfmu_scenarios.studies.sweep_spec import Spec, Sweep, _spec, check_swee
 from rigidfmu_scenarios.studies.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
                                      measure_runner_overhead, measure_speedup, satellite_sample,
                                      spinner_grid)
-from rigidfmu_scenarios.studies.sweep_worker import (Limits, Payload, deliver, make_payload, run_batch,  # noqa: F401
-                                    size_text, sources_zip, worker_stats)
+from rigidfmu_scenarios.studies.sweep_worker import (Limits, Payload, deliver, make_payload, probe,  # noqa: F401
+                                    run_batch, size_text, sources_zip, worker_stats)
 
 PACKAGE = Path(__file__).resolve().parents[1]   # scenarios/: the package rigidfmu_scenarios
 
@@ -114,7 +125,7 @@ def _assignments(items: list[str] | None, parse) -> dict:
     for item in items or []:
         name, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"expected NAME=VALUES, got {item!r}")
+            raise CannotRun(f"expected NAME=VALUES, got {item!r}")
         out[name.strip()] = parse(value)
     return out
 
@@ -122,7 +133,7 @@ def _assignments(items: list[str] | None, parse) -> dict:
 def _where(args) -> dict:
     return dict(n_workers=args.workers, scheduler=args.scheduler, serial=args.serial,
                 batch_size=args.batch_size, progress=not args.quiet, retries=args.retries,
-                run_timeout=args.run_timeout, run_memory=args.run_memory)
+                run_timeout=args.run_timeout, run_memory=args.run_memory, fresh=args.fresh)
 
 
 @contextlib.contextmanager
@@ -134,6 +145,40 @@ def _client(args):
         return
     with sweep_slurm.slurm_client(args) as client:   # lowers args.run_memory to fit in a job
         yield client
+
+
+def _journal(args, stem: Path) -> Path:
+    j = journal_path(stem)
+    if args.resume and not args.fresh and not j.exists():
+        raise CannotRun(f"nothing to resume: there is no {j}")
+    return j
+
+
+def _finish(df, stem: Path, plot: bool = True) -> int:
+    """Write the table (and the plot), say what the rows add up to; the exit status."""
+    from rigidfmu_scenarios.studies import sweep_plots
+    for f in write_table(df, stem):
+        print(f"wrote {f}")
+    png = sweep_plots.plot_table(df, stem.with_suffix(".png")) if plot else None
+    if png:
+        print(f"wrote {png}")
+    tally = Tally(df.to_dict("records"))
+    status = tally.exit_status()
+    print(f"sweep {stem.name}: {tally.summary()}", file=sys.stderr if status else sys.stdout)
+    return status
+
+
+EPILOG = """\
+exit status:
+  0  every row is ok or the FMU's own refusal of its point (status "refused"), at least one ok
+  1  some run failed for another reason (a limit, a runner that died, ...), or no row is ok
+  2  the sweep could not start (options, spec, a limit that cannot be applied, a journal of
+     another sweep); nothing was run
+  3  stopped before every run had a row (scheduler lost, interrupted): the same command resumes
+
+Every row reaches STEM.journal.jsonl as it arrives; the same command again runs only the runs
+that are missing (--fresh: start over). See docs/parameter-studies.md.
+"""
 
 
 def _seconds(text: str) -> float | None:
@@ -162,44 +207,60 @@ def _size(text: str) -> int | None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="sweep.py", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="sweep.py", description=__doc__.splitlines()[0], epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     def where(q):
-        q.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (2)")
-        q.add_argument("--scheduler", help="address of an existing Dask scheduler, tcp://host:8786")
-        q.add_argument("--serial", action="store_true",
+        g = q.add_argument_group("where the runs execute")
+        g.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (2)")
+        g.add_argument("--scheduler", help="address of an existing Dask scheduler, tcp://host:8786")
+        g.add_argument("--serial", action="store_true",
                        help="no Dask: the runs in one runner process started from this one")
-        q.add_argument("--batch-size", type=int, default=1, help="runs per Dask task (1)")
-        q.add_argument("--quiet", action="store_true", help="no progress counter on stderr")
-        q.add_argument("--run-timeout", type=_seconds, default=Limits.run_timeout, metavar="SECONDS",
-                       help=f"wall-clock limit per run, then an error row (default {Limits.run_timeout:g}; 0: none)")
-        q.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
-                       help="address-space limit of the process a run executes in, then an error row"
-                            f" (default {size_text(Limits.run_memory)}; 0: none)")
-        q.add_argument("--retries", type=int, default=2,
+        g.add_argument("--batch-size", type=int, default=1, help="runs per Dask task (1)")
+        g.add_argument("--retries", type=int, default=2,
                        help="reruns of a task that raised (2); a worker's death is retried by the scheduler")
+        g.add_argument("--quiet", action="store_true", help="no progress on stderr")
+        g = q.add_argument_group("limits per run (a run past one is an error row, not retried)")
+        g.add_argument("--run-timeout", type=_seconds, default=Limits.run_timeout, metavar="SECONDS",
+                       help=f"wall-clock limit (default {Limits.run_timeout:g}; 0: none)")
+        g.add_argument("--run-memory", type=_size, default=Limits.run_memory, metavar="SIZE",
+                       help="address-space limit (RLIMIT_AS) of the process a run executes in, never above"
+                            " the limit inherited there, e.g. ulimit -v"
+                            f" (default {size_text(Limits.run_memory)}; 0: none)")
+        g = q.add_argument_group("resuming (rows are journaled to STEM.journal.jsonl as they arrive)")
+        g.add_argument("--resume", action="store_true",
+                       help="require a journal to resume (the default resumes one if it is there)")
+        g.add_argument("--fresh", action="store_true", help="discard the journal and run everything")
         sweep_slurm.add_arguments(q)
 
-    r = sub.add_parser("run", help="one sweep: a grid or a random sample")
-    r.add_argument("fmu", type=Path)
-    r.add_argument("--grid", action="append", metavar="NAME=V1,V2|START:STOP:NUM")
+    def parser(name, help, **kw):
+        return sub.add_parser(name, help=help, description=help, epilog=EPILOG,
+                              formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
+
+    r = parser("run", "one sweep: a grid or a random sample")
+    r.add_argument("fmu", type=Path, help="the FMU (FMI 2.0 co-simulation)")
+    r.add_argument("--grid", action="append", metavar="NAME=V1,V2|START:STOP:NUM",
+                   help="grid values of a parameter (repeatable: the cartesian product, the last fastest)")
     r.add_argument("--random", action="append",
-                   metavar="NAME=uniform:LO:HI|loguniform:LO:HI|normal:MEAN:SD|choice:A,B")
+                   metavar="NAME=uniform:LO:HI|loguniform:LO:HI|normal:MEAN:SD|choice:A,B",
+                   help="distribution of a parameter (repeatable), with --samples and --seed")
     r.add_argument("--samples", type=int, default=100, help="random sample size (100)")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int, default=0, help="random sample seed (0)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="fixed start value")
-    r.add_argument("--stop-time", type=float, required=True)
-    r.add_argument("--start-time", type=float, default=0.0)
-    r.add_argument("--output-interval", type=float, required=True)
+    r.add_argument("--stop-time", type=float, required=True, metavar="SECONDS")
+    r.add_argument("--start-time", type=float, default=0.0, metavar="SECONDS", help="(0)")
+    r.add_argument("--output-interval", type=float, required=True, metavar="SECONDS",
+                   help="communication step and sample spacing of the reduced outputs")
     r.add_argument("--tolerance", type=float, help="relative tolerance (default: the FMU's)")
     r.add_argument("--reduce", action="append", metavar="SPEC",
                    help="nutation | initial|final|min|max|mean|drift|period(VAR); repeatable")
     r.add_argument("--engine", choices=("lowlevel", "simulate_fmu"), default="lowlevel")
-    r.add_argument("--out", type=Path, required=True, help="output stem: writes STEM.csv/.parquet")
+    r.add_argument("--out", type=Path, required=True, metavar="STEM",
+                   help="output stem: writes STEM.csv/.parquet (and .png), journals STEM.journal.jsonl")
     where(r)
 
-    s = sub.add_parser("studies", help="the spinner grid and the satellite sample, tables and plot")
+    s = parser("studies", "the spinner grid and the satellite sample, tables and plot")
     s.add_argument("--fmu-dir", type=Path, default=PACKAGE.parent / "build")
     s.add_argument("--out", type=Path, default=PACKAGE.parent / "results")
     s.add_argument("--samples", type=int, default=64)
@@ -217,40 +278,52 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.cmd in ("run", "studies"):
         sweep_slurm.check_arguments(p, args)
+    # SIGTERM (a batch system's walltime, a kill) ends the sweep as Ctrl-C does: rows kept, status 3
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        return _command(p, args)
+    except CannotRun as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return CANNOT_RUN
+    except Incomplete as exc:
+        print(f"sweep: incomplete: {exc}", file=sys.stderr)
+        return INCOMPLETE
+
+
+def _command(p, args) -> int:
     from rigidfmu_scenarios.studies import sweep_plots
     if args.cmd == "run":
-        grid = _assignments(args.grid, _values)
-        dist = _assignments(args.random, _distribution)
-        if bool(grid) == bool(dist):
-            raise SystemExit("give either --grid or --random options")
-        fixed = _assignments(args.set, _number)
-        kw = dict(start_time=args.start_time, tolerance=args.tolerance, fixed=fixed, engine=args.engine)
-        reductions = args.reduce or ["final(" + (_first_output(args.fmu)) + ")"]
-        sw = (grid_sweep(args.fmu, grid, args.stop_time, args.output_interval, reductions, **kw) if grid
-              else random_sweep(args.fmu, dist, args.samples, args.seed, args.stop_time,
-                                args.output_interval, reductions, **kw))
+        if bool(args.grid) == bool(args.random):
+            p.error("give either --grid or --random options")
+        try:
+            grid = _assignments(args.grid, _values)
+            dist = _assignments(args.random, _distribution)
+            fixed = _assignments(args.set, _number)
+            kw = dict(start_time=args.start_time, tolerance=args.tolerance, fixed=fixed, engine=args.engine)
+            reductions = args.reduce or ["final(" + (_first_output(args.fmu)) + ")"]
+            sw = (grid_sweep(args.fmu, grid, args.stop_time, args.output_interval, reductions, **kw) if grid
+                  else random_sweep(args.fmu, dist, args.samples, args.seed, args.stop_time,
+                                    args.output_interval, reductions, **kw))
+            check_sweep(sw)
+        except (ValueError, OSError) as exc:
+            raise CannotRun(str(exc)) from None
+        journal = _journal(args, args.out)
         with _client(args) as client:
-            df = run_sweep(sw, **_where(args), client=client)
-        for f in write_table(df, args.out):
-            print(f"wrote {f}")
-        png = sweep_plots.plot_table(df, args.out.with_suffix(".png"))
-        if png:
-            print(f"wrote {png}")
-        print(f"{(df.status == 'ok').sum()} ok, {(df.status != 'ok').sum()} errors")
-        return 0
+            df = run_sweep(sw, **_where(args), client=client, journal=journal)
+        return _finish(df, args.out)
     if args.cmd == "studies":
-        tables = {}
+        tables, status = {}, 0
         with _client(args) as client:
             for name, sw in (("spinner_grid", spinner_grid(args.fmu_dir / "Spinner.fmu")),
                              ("satellite_sample", satellite_sample(args.fmu_dir / "Satellite.fmu",
                                                                    n=args.samples))):
-                tables[name] = run_sweep(sw, **_where(args), client=client)
-                for f in write_table(tables[name], args.out / name):
-                    print(f"wrote {f}")
+                stem = args.out / name
+                tables[name] = run_sweep(sw, **_where(args), client=client, journal=_journal(args, stem))
+                status = max(status, _finish(tables[name], stem, plot=False))
         png = sweep_plots.plot_studies(tables["spinner_grid"], tables["satellite_sample"],
                                        args.out / "sweep_studies.png")
         print(f"wrote {png}")
-        return 0
+        return status
     if args.cmd == "plot":
         import pandas as pd
 
