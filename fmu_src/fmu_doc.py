@@ -8,6 +8,7 @@ refusal messages on the page are produced by the checks the FMU runs (the table'
 ``Var.check``, the model's ``validate``, the lifecycle's step and experiment checks), called on
 bad values (fmu_doc_refusals.py). The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
 no script, no reference outside itself; it holds no date, so the same sources give the same bytes.
+The binaries and sources it names are the FMU's own members, as the build passes them.
 """
 from __future__ import annotations
 
@@ -434,7 +435,7 @@ def _platforms_section(info: ModelInfo, members, model_description: bytes) -> st
         where = "<code>sources/buildDescription.xml</code> lists the C files"
     else:
         where = "no build description lists them"
-    names = ", ".join(f"<code>{_e(n)}</code>" for n in sources)
+    names = ", ".join(f"<code>{_e(n)}</code>" for n in sources if n != "sources/buildDescription.xml")
     if fmi == 2:
         target = f"binaries/linux64/{ident}.so"
         note = ("FMI 2.0 names no CPU: a 64-bit Linux of any CPU loads <code>binaries/linux64/</code> "
