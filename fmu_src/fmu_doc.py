@@ -6,8 +6,9 @@ rows the adapters register and write into modelDescription.xml; the value refere
 GUID / instantiation token are read from the model description the build just wrote. The
 refusal messages on the page are produced by the checks the FMU runs (the table's
 ``Var.check``, the model's ``validate``, the lifecycle's step and experiment checks), called on
-bad values here. The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
+bad values (fmu_doc_refusals.py). The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
 no script, no reference outside itself; it holds no date, so the same sources give the same bytes.
+The binaries and sources it names are the FMU's own members, as the build passes them.
 """
 from __future__ import annotations
 
@@ -22,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from rigidfmu import __version__
-from rigidfmu.fmi.errors import FmuError
 from rigidfmu.fmi.lifecycle import TableLifecycle
 from rigidfmu.fmi.table import DIMS, Var, expand, scalar_name
+
+from fmu_doc_refusals import as_text, bad_value, lifecycle_refusals, model_refusals, table_refusal
 
 MEMBER = "documentation/index.html"
 ICON_MEMBER = {2: "model.png", 3: "terminalsAndIcons/icon.png"}   # FMI 2.0 sec. 2.3; FMI 3.0 sec. 2.5
@@ -88,26 +90,6 @@ Dormand–Prince 5(4) or Taylor series integrate it.</p>
 ExitInitializationMode and whenever an output is read, so a value read right after setting ω
 is the torque for that ω.</p>
 """,
-}
-
-# model-specific refusals shown on the page: (what is wrong, parameters that make it so); the
-# message is the one the model's validate() raises for them (a case it no longer refuses stops
-# the build, so the page cannot promise a refusal the FMU does not make)
-MODEL_CHECKS = {
-    "Satellite": [
-        ("the start inside the Earth", {"r0": (6.0e6, 0.0, 0.0)}),
-        ("a zero quaternion", {"q0": (0.0, 0.0, 0.0, 0.0)}),
-        ("an inertia no body has", {"inertia_from_geometry": False,
-                                    "J_body": (1.0, 1.0, 3.0, 0.0, 0.0, 0.0)}),
-        ("a gravitational parameter that underflows", {"G": 1e-200, "M_earth": 1e-200}),
-        ("masses and lengths whose inertia overflows", {"m": 1e300, "l": 1e300}),
-    ],
-    "Spinner": [
-        ("an inertia no body has", {"inertia_from_geometry": False,
-                                    "J_body": (1.0, 1.0, 3.0, 0.0, 0.0, 0.0)}),
-        ("masses and lengths whose inertia overflows", {"m": 1e300, "radius": 1e300, "L": 1e300}),
-    ],
-    "Detumbler": [],
 }
 
 # start values the "how to run it" examples set
@@ -199,101 +181,6 @@ def _identity(model_description: bytes) -> tuple[str, str]:
     return "instantiationToken", root.get("instantiationToken", "")
 
 
-# --- refusals: the FMU's own checks on bad values -----------------------------------------------
-
-def _bad_value(var: Var):
-    """A value the table refuses for ``var``, or None if only non-finite values are."""
-    if var.allowed is not None:
-        lo = int(var.min if var.min is not None else min(var.allowed))
-        hi = int(var.max if var.max is not None else max(var.allowed))
-        return next((v for v in range(lo, hi + 1) if v not in var.allowed), hi + 1)
-    if var.min is not None:
-        return (float(var.min) if var.type == "Real" else int(var.min)) if var.min_open else (
-            var.min - 1.0 if var.type == "Real" else int(var.min) - 1)
-    if var.max is not None:
-        return var.max + 1.0 if var.type == "Real" else int(var.max) + 1
-    return None
-
-
-def _refusal(var: Var, value) -> str:
-    name = scalar_name(var, expand(var)[0][1])
-    try:
-        var.check(name, value)
-    except ValueError as exc:
-        return str(exc)
-    raise RuntimeError(f"the table accepts {name} = {value!r}, which the page would call refused")
-
-
-def _model_mixin(cls):
-    """The model's own class in the MRO of an FMI class (the one of rigidfmu.models)."""
-    for klass in cls.__mro__:
-        if klass.__module__.split(".")[-2:-1] == ["models"] and "validate" in vars(klass):
-            return klass
-    return None
-
-
-def model_refusals(cls, info: ModelInfo) -> list[tuple[str, str, str]]:
-    """(what, the values, the message) of each MODEL_CHECKS case, from the model's validate()."""
-    mixin = _model_mixin(cls)
-    out = []
-    rows = {v.name: v for v in info.variables}
-    for what, values in MODEL_CHECKS[info.base]:
-        if mixin is None:
-            raise RuntimeError(f"{cls.__name__}: no model class with validate() to check {what}")
-        probe = mixin()
-        for var in info.variables:
-            if var.causality in ("parameter", "input"):
-                setattr(probe, var.name, var.initial_value())
-        for name, value in values.items():
-            setattr(probe, name, dataclasses.replace(rows[name], start=value).initial_value())
-        try:
-            with np.errstate(all="ignore"):      # the overflow cases overflow on purpose
-                mixin.validate(probe)
-        except FmuError as exc:
-            shown = ", ".join(f"{k} = {_shown(v)}" for k, v in values.items())
-            out.append((what, shown, str(exc)))
-            continue
-        raise RuntimeError(f"{info.name}: the model accepts {values} ({what}), which the page "
-                           f"would call refused")
-    return out
-
-
-def _shown(value) -> str:
-    if isinstance(value, tuple):
-        return "(" + ", ".join(_shown(v) for v in value) + ")"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value)
-
-
-def lifecycle_refusals(fmi: int) -> list[tuple[str, str, str]]:
-    """(call, what, the message) of the lifecycle's own checks of the calls' arguments."""
-    prefix = f"fmi{fmi}"
-
-    class Probe(TableLifecycle):
-        FMI = prefix
-
-    probe = Probe()
-    probe.time, probe.tolerance = 0.0, TableLifecycle.DEFAULT_TOLERANCE
-    cases = [
-        ("fmi2SetupExperiment" if fmi == 2 else "fmi3EnterInitializationMode", "tolerance = 0.1",
-         lambda: probe.setup_experiment(0.0, None, 0.1)),
-        (f"{prefix}DoStep", "communicationStepSize = 0",
-         lambda: probe._check_step_args(0.0, 0.0)),
-        (f"{prefix}DoStep", "currentCommunicationPoint = 5 at t = 0",
-         lambda: probe._check_step_args(5.0, 0.1)),
-    ]
-    out = []
-    for call, what, run in cases:
-        try:
-            run()
-        except FmuError as exc:
-            out.append((call, what, str(exc)))
-            continue
-        raise RuntimeError(f"the lifecycle accepts {what} at {call}")
-    return out
-
-
 # --- the page -------------------------------------------------------------------------------------
 
 def _e(text) -> str:
@@ -355,7 +242,7 @@ def _refusals_section(cls, info: ModelInfo) -> str:
     for var in info.variables:
         if var.causality not in ("parameter", "input") or var.type == "Boolean":
             continue
-        bad = _bad_value(var)
+        bad = bad_value(var)
         if bad is None:
             finite_only.append(var)
         else:
@@ -370,14 +257,14 @@ messages below are the FMU's own, produced by its checks on these values.</p>
 <tbody>"""]
     for var, bad in ranged:
         name = scalar_name(var, expand(var)[0][1])
-        out.append(f"<tr><td><code>{_e(name)}</code></td><td><code>{_e(_shown(bad))}</code></td>"
-                   f"<td><code>{error}</code></td><td><code>{_e(_refusal(var, bad))}</code></td></tr>")
+        out.append(f"<tr><td><code>{_e(name)}</code></td><td><code>{_e(as_text(bad))}</code></td>"
+                   f"<td><code>{error}</code></td><td><code>{_e(table_refusal(var, bad))}</code></td></tr>")
     if finite_only:
         var = finite_only[0]
         names = ", ".join(f"<code>{_e(v.name)}</code>" for v in finite_only)
         out.append(f"<tr><td>{names}</td><td><code>nan</code>, <code>inf</code></td>"
                    f"<td><code>{error}</code></td>"
-                   f"<td><code>{_e(_refusal(var, math.nan))}</code></td></tr>")
+                   f"<td><code>{_e(table_refusal(var, math.nan))}</code></td></tr>")
     out.append("</tbody>\n</table>")
     checks = model_refusals(cls, info)
     if checks:
@@ -512,6 +399,69 @@ a Python without numpy is named with the command that installs it.</li>
 """
 
 
+# what the binaries/ folders hold (a folder not named here is listed without its CPU)
+PLATFORM_NAMES = {"linux64": "Linux, x86_64", "x86_64-linux": "Linux, x86_64",
+                  "aarch64-linux": "Linux, 64-bit ARM (aarch64)"}
+
+
+def binaries(members) -> list[str]:
+    """The binary members (binaries/<platform>/<file>) of an FMU whose members are ``members``."""
+    return sorted(n for n in members if n.startswith("binaries/") and n.count("/") >= 2
+                  and not n.endswith("/"))
+
+
+def _platforms_section(info: ModelInfo, members, model_description: bytes) -> str:
+    """The binaries the FMU carries and how an importer builds one for another platform from the
+    FMU's own sources/: both read from its members and model description."""
+    fmi, root = info.fmi, ET.fromstring(model_description)
+    ident = root.find("CoSimulation").get("modelIdentifier")
+    rows = "".join(f"<tr><td><code>{_e(n.split('/')[1])}</code></td><td><code>{_e(n)}</code></td>"
+                   f"<td>{_e(PLATFORM_NAMES.get(n.split('/')[1], ''))}</td></tr>\n" for n in binaries(members))
+    out = [f"""<h2 id="platforms">Platforms and building from the sources</h2>
+<table class="platforms">
+<thead><tr><th>platform</th><th>binary</th><th>system, CPU</th></tr></thead>
+<tbody>
+{rows}</tbody>
+</table>"""]
+    sources = sorted(n for n in members if n.startswith("sources/") and not n.endswith("/"))
+    c_files = [n for n in sources if n.endswith(".c")]
+    if not c_files:
+        out.append("<p>The FMU carries no sources: it runs on the platforms above only.</p>")
+        return "\n".join(out)
+    listed = [f.get("name") for f in root.iterfind("CoSimulation/SourceFiles/File")]
+    if fmi == 2 and listed:
+        where = "the model description lists the C files in <code>&lt;SourceFiles&gt;</code>"
+    elif fmi == 3 and "sources/buildDescription.xml" in members:
+        where = "<code>sources/buildDescription.xml</code> lists the C files"
+    else:
+        where = "no build description lists them"
+    names = ", ".join(f"<code>{_e(n)}</code>" for n in sources if n != "sources/buildDescription.xml")
+    if fmi == 2:
+        target = f"binaries/linux64/{ident}.so"
+        note = ("FMI 2.0 names no CPU: a 64-bit Linux of any CPU loads <code>binaries/linux64/</code> "
+                "(fmpy does), so on 64-bit ARM this replaces the x86_64 binary of the unzipped copy.")
+    else:
+        target = f"binaries/$PLATFORM/{ident}.so"
+        note = ("FMI 3.0 names the platform <code>&lt;CPU&gt;-linux</code> on Linux (<code>uname -m</code> "
+                "gives the CPU's name, e.g. <code>aarch64</code>, <code>riscv64</code>).")
+    commands = ['FMI_HEADERS=$(python3 -c "import fmpy, os; print(os.path.dirname(fmpy.__file__))")/c-code']
+    if fmi == 3:
+        commands.append("PLATFORM=$(uname -m)-linux")
+    commands.append(f"mkdir -p {target.rsplit('/', 1)[0]}")
+    commands.append(f'cc -shared -fPIC -O2 -pthread -I"$FMI_HEADERS" -Isources {" ".join(c_files)} '
+                    f"-o {target} -ldl")
+    out.append(f"""<p>For a platform not above, an importer builds the binary from the FMU's own C
+sources ({names}; {where}, as the standard defines). They need no Python header and no libpython,
+and compile with C11; the FMI headers (<code>fmi{fmi}Functions.h</code> and those it includes) are
+the importer's, e.g. fmpy's <code>c-code</code> folder. In the folder of the unzipped FMU:</p>
+<pre>{_e(chr(10).join(commands))}</pre>
+<p class="note">{note} <code>-ldl</code> matters for glibc older than 2.34 only.</p>
+<p>fmpy builds the same binary with CMake from that source list: <code>fmpy compile
+{_e(info.name)}.fmu</code> adds the binary of the machine it runs on to the FMU; in Python,
+<code>fmpy.build.build_platform_binary(unzipped_folder)</code>.</p>""")
+    return "\n".join(out)
+
+
 def _naming(info: ModelInfo) -> str:
     """How vectors and matrices appear, with this model's own names as the examples."""
     vector = next((v for v in info.variables if v.shape in ("vec3", "vec4")), None)
@@ -529,11 +479,12 @@ def _naming(info: ModelInfo) -> str:
 
 
 def documentation(cls, info: ModelInfo, model_description: bytes, icon_png: bytes,
-                  pythons: str, requirements: dict, platforms: list[str]) -> bytes:
+                  pythons: str, requirements: dict, members) -> bytes:
     """The bytes of documentation/index.html for the FMU ``info`` describes; ``cls``: its FMI class
     (the model's checks run on it), ``model_description``: the FMU's modelDescription.xml,
-    ``platforms``: the binaries/ folders it holds."""
+    ``members``: the names of its other members (its binaries/ and sources/ are named on the page)."""
     refs = value_references(model_description)
+    platforms = sorted({n.split("/")[1] for n in binaries(members)})
     identity = _identity(model_description)
     version = "2.0" if info.fmi == 2 else "3.0"
     exp = info.experiment
@@ -542,7 +493,8 @@ def documentation(cls, info: ModelInfo, model_description: bytes, icon_png: byte
     if info.name != info.base:
         subtitle += f" · the {info.base} model with its own start values and experiment"
     sections = [("model", "The model"), ("variables", "Variables"), ("experiment", "Default experiment"),
-                ("refusals", "Refusals"), ("running", "Running it"), ("python", "The Python it needs")]
+                ("refusals", "Refusals"), ("running", "Running it"), ("python", "The Python it needs"),
+                ("platforms", "Platforms and sources")]
     nav = "".join(f'<li><a href="#{k}">{_e(t)}</a></li>' for k, t in sections)
     naming = _naming(info)
     page = f"""<!DOCTYPE html>
@@ -584,6 +536,7 @@ outputs are read only.</p>
 {_refusals_section(cls, info)}
 <h2 id="running">Running it</h2>
 {_running_section(info, identity, pythons, requirements, platforms)}
+{_platforms_section(info, members, model_description)}
 <footer>Written by the build from the variable table that also generates
 <code>modelDescription.xml</code>; the model description is the authority on every value here.</footer>
 </main>
