@@ -63,7 +63,7 @@ def main(argv: list[str]) -> int:
     commands = {
         "main": ["-m", "scenarios.main"],
         "test": ["-m", "pytest", str(ROOT / "tests")],
-        "build": [str(ROOT / "fmu_src" / "fmu_build.py")],
+        "build": ["-m", "rigidfmu_build.build"],
         "bench": ["-m", "scenarios.benchmark"],
         "fuzz": ["-m", "scenarios.fuzz"],
         "crosscheck": ["-m", "rigidfmu_crosscheck.tree"],

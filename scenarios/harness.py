@@ -31,7 +31,6 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.logging import addLoggerProxy
 
 ROOT = Path(__file__).resolve().parents[1]
-BUILD_SCRIPT = ROOT / "fmu_src" / "fmu_build.py"
 
 
 # --- building ---------------------------------------------------------------------------------
@@ -40,7 +39,7 @@ def build(dest, models: Iterable[str] = (), fmi3: bool = False, quiet: bool = Fa
     """Build the FMUs (all, or ``models``) into ``dest`` (FMI 3.0 variants: ``dest/fmi3``) in a
     separate process; returns the folder that holds them."""
     dest = Path(dest)
-    cmd = [sys.executable, str(BUILD_SCRIPT), "--dest", str(dest), *models]
+    cmd = [sys.executable, "-m", "rigidfmu_build.build", "--dest", str(dest), *models]
     if fmi3:
         cmd.append("--fmi3")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL if quiet else None)

@@ -197,7 +197,7 @@ def build_trivial_inputs(dest: Path) -> dict:
     counts = sorted({len(real_outputs_of(dest / f"{n}.fmu")[1]) for n in ("Satellite", "Spinner")})
     script = textwrap.dedent(f"""
         from pathlib import Path
-        from fmu_build import compile_wrapper, install_into_fmu
+        from rigidfmu_build.build import compile_wrapper, install_into_fmu
         from pythonfmu.builder import FmuBuilder
         dest = Path({str(dest)!r})
         so = compile_wrapper(dest / "native")

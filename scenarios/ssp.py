@@ -3,7 +3,7 @@
     .venv/bin/python scenarios/ssp.py [--fmus build] [--out build/Detumble.ssp]
     .venv/bin/python scenarios/ssp.py --check build/Detumble.ssp
 
-The build (``fmu_src/fmu_build.py``, i.e. ``python3 dev.py build``) writes the
+The build (``rigidfmu-build``, i.e. ``python3 dev.py build``) writes the
 package next to the FMUs it built. An SSP (System Structure and
 Parameterization, Modelica Association, 1.0 of 2019-03-05) is a zip with
 ``SystemStructure.ssd`` at its root and the FMUs under ``resources/``; tools
@@ -40,7 +40,7 @@ import zipfile
 from pathlib import Path
 
 from fmpy import read_model_description
-from fmu_build import _zip_date  # one timestamp rule for every archive we write
+from rigidfmu_build.build import _zip_date  # one timestamp rule for every archive we write
 
 from scenarios import cosim  # the loop: its parameters, connections, step and stop time
 

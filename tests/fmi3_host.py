@@ -8,9 +8,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
-import host_env  # noqa: E402
+from rigidfmu_build import host_env
 
 FMI3_RUN = Path(__file__).resolve().parent / "fmi3_run.py"
 ISOLATED = {"PATH": "/usr/bin:/bin"}   # a C host's environment: nothing of Python

@@ -6,14 +6,13 @@ drives it through the standard call sequence. It is started three ways:
   - "zero":   no PYTHON* variable, no LD_PRELOAD -- the FMU finds the Python
               that built it (resources/rigidfmu_python.txt), loads and starts it;
   - "legacy": LD_PRELOAD=<libpython>, PYTHONHOME, PYTHONPATH, as hosts were set
-              up before (fmu_src/host_env.py legacy_environment), still honoured;
+              up before (rigidfmu_build/host_env.py legacy_environment), still honoured;
   - "dlopen": the host dlopen()s libpython RTLD_GLOBAL itself and sets nothing
               else -- the FMU starts it as the environment it belongs to.
 Every C host and fmpy run is a subprocess.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import shutil
@@ -27,19 +26,12 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from rigidfmu_build import host_env
+from rigidfmu_build.native import build_native
+
 C_HOST = Path(__file__).resolve().parent / "c_host" / "fmu_run.c"
 STOCK_SO = "pythonfmu/resources/binaries/linux64/libpythonfmu-export.so"
 
-
-def _load_host_env():
-    spec = importlib.util.spec_from_file_location("rigidfmu_host_env", ROOT / "fmu_src" / "host_env.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-host_env = _load_host_env()
 
 pytestmark = [
     pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available"),
@@ -170,11 +162,11 @@ def _experiment(host, name, steps, h, stop, which="dir", extra=()):
 
 
 def test_host_env_prints_the_setting_that_pins_a_python():
-    proc = _run([sys.executable, ROOT / "fmu_src" / "host_env.py"])
+    proc = _run([sys.executable, "-m", "rigidfmu_build.host_env"])
     assert proc.returncode == 0, proc.stderr
     exported = dict(re.findall(r"^export (\w+)=(\S+)$", proc.stdout, re.M))
     assert exported == host_env.environment() == {"RIGIDFMU_PYTHON": sys.executable}
-    assert json.loads(_run([sys.executable, ROOT / "fmu_src" / "host_env.py", "--format", "json"])
+    assert json.loads(_run([sys.executable, "-m", "rigidfmu_build.host_env", "--format", "json"])
                       .stdout) == exported
     legacy = host_env.legacy_environment()
     libpython = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME")
@@ -185,7 +177,7 @@ def test_host_env_prints_the_setting_that_pins_a_python():
 @pytest.mark.parametrize("dlopen", [False, True], ids=["no set-up", "dlopen"])
 def test_host_env_check(satellite_fmu, spinner_fmu, dlopen):
     fmu = spinner_fmu if dlopen else satellite_fmu
-    cmd = [sys.executable, ROOT / "fmu_src" / "host_env.py", "--check", fmu, "--steps", "2"]
+    cmd = [sys.executable, "-m", "rigidfmu_build.host_env", "--check", fmu, "--steps", "2"]
     proc = _run(cmd + (["--dlopen"] if dlopen else []))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert f"OK: {fmu.name} ran in a C host" in proc.stdout
@@ -458,9 +450,6 @@ def test_a_python_host_keeps_its_own_python(satellite_fmu):
 def test_a_python_that_hangs_is_given_up_within_the_time_limit(host, tmp_path):
     """The probe of a candidate is bounded (60 s in the FMUs; 2 s in this build): a 'python' that
     never answers, or closes its output and never exits, is killed and reported, no hang."""
-    sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-    import build_native
-
     d = tmp_path / "Satellite"
     shutil.copytree(host["fmus"]["Satellite"]["dir"], d)
     build_native.compile_wrapper(d / "binaries" / "linux64" / "Satellite.so",

@@ -8,7 +8,6 @@ running the 16 FMUs.
 """
 from __future__ import annotations
 
-import importlib.util
 import math
 import shutil
 import subprocess
@@ -35,7 +34,6 @@ from rigidfmu_crosscheck.csvio import read_table, write_csv
 from rigidfmu_crosscheck.importers import model_folders, result_dir
 from rigidfmu_crosscheck.validate import judge, judge_file
 
-ROOT = Path(__file__).resolve().parents[1]
 FMI = ("2.0", "3.0")
 MP = mp_backend(40)
 
@@ -160,13 +158,6 @@ def test_validator_on_a_results_folder(tree, capsys):
 
 # --------------------------------------------------------------------------- the C host
 
-def _load_host_env():
-    spec = importlib.util.spec_from_file_location("rigidfmu_host_env", ROOT / "fmu_src" / "host_env.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
 @pytest.mark.skipif(not sysconfig.get_config_var("Py_ENABLE_SHARED"),
                     reason="Python was built without a shared libpython")
@@ -175,7 +166,8 @@ def test_c_host_results_pass(tree, tmp_path):
     constant input of _in.csv set before initialisation); its results written as _out.csv
     pass fmpy's validate_result and our validator. fmu_run reads Real variables only, so a
     Boolean (impacted) is missing from its result and left out of both comparisons."""
-    host_env = _load_host_env()
+    from rigidfmu_build import host_env
+
     exe = host_env.compile_c_host(tmp_path)
     env = host_env.host_process_env(host_env.environment())
 

@@ -23,7 +23,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
-from fmu_build import model_class
+from rigidfmu_build.build import model_class
 from fmu_run import Log, built_once, recorded, refused, simulate
 from scenarios import harness
 from scenarios.harness import instantiate

@@ -1,4 +1,4 @@
-"""Our FMI 3.0 native layer (fmu_src/native/rigidfmu_fmi3.c) in fmpy and in a plain C host (issue 13).
+"""Our FMI 3.0 native layer (rigidfmu_build/native/rigidfmu_fmi3.c) in fmpy and in a plain C host (issue 13).
 
 The FMI 3.0 FMUs (build/fmi3/) must have every guarantee of the FMI 2.0 ones, each shown
 through two hosts: fmpy's FMI 3.0 API (tests/fmi3_run.py, in a subprocess) and
@@ -304,8 +304,8 @@ def test_wrong_references_types_and_counts_are_errors_with_the_reason(fmi3_dir):
 
 
 def test_host_env_check_runs_an_fmi3_fmu(fmi3_dir):
-    """`fmu_src/host_env.py --check` picks the C host of the FMU's FMI version (fmu_run3 here)."""
-    proc = run_process([sys.executable, host_env.ROOT / "fmu_src" / "host_env.py", "--check",
+    """`rigidfmu_build.host_env --check` picks the C host of the FMU's FMI version (fmu_run3 here)."""
+    proc = run_process([sys.executable, "-m", "rigidfmu_build.host_env", "--check",
                         fmi3_dir / "Spinner.fmu", "--steps", "2"], env=ISOLATED)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "OK: Spinner.fmu ran in a C host (no set-up) and it exited 0" in proc.stdout

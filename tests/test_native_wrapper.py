@@ -1,4 +1,4 @@
-"""Our native FMI 2.0 wrapper (fmu_src/native) inside pythonfmu-built FMUs.
+"""Our native FMI 2.0 wrapper (fmu_src/rigidfmu_build/native) inside pythonfmu-built FMUs.
 
 Everything that loads an FMU binary runs in a subprocess: a crash there must
 fail one test, not kill pytest, and a Python host that has imported pythonfmu
@@ -6,7 +6,6 @@ itself would shadow the copy embedded in the FMU.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -20,19 +19,10 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-NATIVE = ROOT / "fmu_src" / "native"
+from rigidfmu_build.native import build_native
+
 C_HOST = Path(__file__).resolve().parent / "c_host" / "fmu_host.c"
 
-
-def _load_build_native():
-    spec = importlib.util.spec_from_file_location("rigidfmu_build_native", NATIVE / "build_native.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-build_native = _load_build_native()
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
 

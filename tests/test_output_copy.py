@@ -1,4 +1,4 @@
-"""The native layer's copy of the Real outputs (fmu_src/native/pymodel.c, PmOutputs).
+"""The native layer's copy of the Real outputs (fmu_src/rigidfmu_build/native/pymodel.c, PmOutputs).
 
 After a completed doStep the layer copies the model's output list, and a getter that asks only
 for outputs is answered from the copy without calling Python, until any other call reaches the

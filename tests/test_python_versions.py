@@ -1,7 +1,7 @@
 """One FMU build (on the project's Python, 3.11) in hosts on CPython 3.10, 3.12 and 3.13 (issue 13).
 
 The native layer links no libpython and uses only CPython's stable ABI, looked up at run time
-(fmu_src/native/pyembed_api.h), so the same binary must run in fmpy under each of those Pythons
+(fmu_src/rigidfmu_build/native/pyembed_api.h), so the same binary must run in fmpy under each of those Pythons
 and in the project's C host with each one's libpython -- giving the outputs of the 3.11 run bit
 for bit where numpy is the same version, and to 1e-14 of each output's scale (+ 1e-15) where it is not
 (3.10 has no numpy 2.4) -- and it must refuse Python 3.9 with a message instead of failing to
@@ -22,12 +22,9 @@ from pathlib import Path
 import pytest
 
 import pythons
+from rigidfmu_build import host_env
+from rigidfmu_build.native import build_native
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-sys.path.insert(0, str(ROOT / "fmu_src"))
-import build_native  # noqa: E402
-import host_env  # noqa: E402
 
 OTHER = ["3.10", "3.12", "3.13"]
 CASES = {"Satellite": {"m0": 0.1}, "Spinner": {"omega0": 12.566}}

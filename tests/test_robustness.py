@@ -39,6 +39,7 @@ from hypothesis import strategies as st
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody
 from fmu_run import start_vector as vec
+from rigidfmu_build.native import build_native
 from scenarios.harness import listening, status_of, steps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -1001,9 +1002,6 @@ def test_same_inputs_give_bit_identical_outputs_run_after_run_and_process_after_
 
 # --- archive hygiene and a reproducible build ------------------------------------------------------
 
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-import build_native  # noqa: E402
-
 ALLOWED_MEMBERS = [r"modelDescription\.xml", r"binaries/linux64/(Satellite|Spinner)\.so",
                    r"binaries/win64/(Satellite|Spinner)\.dll",      # pythonfmu's stock Windows binary
                    r"resources/slavemodule\.txt", r"resources/requirements\.txt",
@@ -1029,7 +1027,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
                 data = z.read(info)
                 if name == "resources/rigidfmu_python.txt":
                     # the one member with this machine's paths, by design: the interpreter a C
-                    # host without Python starts (fmu_build.py --no-python-record leaves it out)
+                    # host without Python starts (rigidfmu-build --no-python-record leaves it out)
                     assert data == build_native.python_record(sys.executable, ("numpy",)), name
                     continue
                 for path in machine:
@@ -1047,7 +1045,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
 def _build(dest, env_extra=None):
     env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
     env.update(env_extra or {})
-    proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "Satellite", "Spinner",
+    proc = subprocess.run([sys.executable, "-m", "rigidfmu_build.build", "Satellite", "Spinner",
                            "--dest", str(dest)], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return dest

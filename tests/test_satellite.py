@@ -268,6 +268,6 @@ def test_negative_or_zero_communication_step_is_an_error(satellite_fmu):
 
 
 def test_readme_variable_tables_are_current():
-    import fmu_build
+    from rigidfmu_build import build as fmu_build
     text = fmu_build.README.read_text()
-    assert fmu_build.readme_with_tables(text) == text, "run: python fmu_src/fmu_build.py --readme"
+    assert fmu_build.readme_with_tables(text) == text, "run: rigidfmu-build --readme"

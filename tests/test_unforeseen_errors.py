@@ -22,11 +22,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-sys.path.insert(0, str(ROOT / "fmu_src"))
-import build_native  # noqa: E402
-import host_env  # noqa: E402
+from rigidfmu_build import host_env
+from rigidfmu_build.native import build_native
+
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
 

@@ -1,6 +1,6 @@
 """The case FMUs: Satellite or Spinner built as a preset whose start values are the case's.
 
-Built with ``fmu_build`` (the project's one builder): FMI 2.0 with pythonfmu, FMI 3.0 with
+Built with ``rigidfmu_build.build`` (the project's one builder): FMI 2.0 with pythonfmu, FMI 3.0 with
 pythonfmu3, each with our native layer, exactly as ``build/`` and ``build/fmi3/`` are made.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-import fmu_build
+import rigidfmu_build.build as fmu_build
 
 from .cases import Case
 

@@ -13,7 +13,7 @@ What differs from FMI 2.0:
   any other is refused at fmi3ExitInitializationMode, naming both entries.
 - the independent variable ``time`` (value reference 0) is declared, as FMI 3.0 requires.
 
-The FMUs run on our own FMI 3.0 native layer (``fmu_src/native/rigidfmu_fmi3.c``), not on
+The FMUs run on our own FMI 3.0 native layer (``rigidfmu_build/native/rigidfmu_fmi3.c``), not on
 pythonfmu3's binary; it calls this class the way pythonfmu3's binary does, and more:
 
 - a refusal (``FmuError``, its ``fmi_status``) is fmi3Error -- or fmi3Discard for a step beyond

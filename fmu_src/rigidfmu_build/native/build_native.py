@@ -148,7 +148,7 @@ def python_record(python: str | os.PathLike = sys.executable, modules=("numpy",)
                           timeout=120, env=env)
     if proc.returncode != 0 or not proc.stdout.rstrip().endswith("end=1"):
         raise RuntimeError(f"{PROBE.name} failed in {python}: {proc.stdout}{proc.stderr}")
-    head = ("# The Python that built this FMU (facts from fmu_src/native/pyprobe.py).\n"
+    head = ("# The Python that built this FMU (facts from fmu_src/rigidfmu_build/native/pyprobe.py).\n"
             "# A host process without Python starts this interpreter to run the model;\n"
             "# RIGIDFMU_PYTHON=/path/to/bin/python chooses another one.\n")
     return (head + proc.stdout).encode()

@@ -1,6 +1,6 @@
-"""Check our FMUs in a C host and pin the Python they use there: ``python fmu_src/host_env.py``.
+"""Check our FMUs in a C host and pin the Python they use there: ``python -m rigidfmu_build.host_env``.
 
-A C host needs no set-up for our FMUs. Their native layer (fmu_src/native/pyembed.c) uses the
+A C host needs no set-up for our FMUs. Their native layer (native/pyembed.c) uses the
 Python of a host that has one (fmpy, libcosimpy) and otherwise finds one by itself:
 
   1. RIGIDFMU_PYTHON=<python executable>, if set (that one, or an error saying why not);
@@ -18,7 +18,7 @@ the first that is CPython 3.10-3.13 with a shared libpython and numpy is loaded 
     Simulink or fmusim start it (``--python P``: with RIGIDFMU_PYTHON=P; ``--dlopen``: the host
     loads that libpython itself first, as a host that embeds Python does), and reports the outcome.
 
-    .venv/bin/python fmu_src/host_env.py --check build/Satellite.fmu
+    .venv/bin/python -m rigidfmu_build.host_env --check build/Satellite.fmu
     export RIGIDFMU_PYTHON=/path/to/venv/bin/python    # another Python for the FMUs
 """
 from __future__ import annotations
@@ -36,17 +36,17 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
+from rigidfmu_build.native.build_native import parse_record, python_record  # the FMUs' own probe
+
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
+ROOT = HERE.parents[1]
 C_HOST = ROOT / "tests" / "c_host" / "fmu_run.c"
 REQUIRED = "numpy"  # what the models import besides the standard library
-ENV_PYTHON = "RIGIDFMU_PYTHON"  # PE_ENV_PYTHON in fmu_src/native/pyembed.h
+ENV_PYTHON = "RIGIDFMU_PYTHON"  # PE_ENV_PYTHON in native/pyembed.h
 # What a host started from a desktop or a plain shell has: no Python settings of ours.
 PYTHON_SETTINGS = ("PYTHONHOME", "PYTHONPATH", "PYTHONSTARTUP", "PYTHONEXECUTABLE", "LD_PRELOAD",
                    "VIRTUAL_ENV", "PYTHONSAFEPATH", ENV_PYTHON)
 
-sys.path.insert(0, str(HERE / "native"))
-from build_native import parse_record, python_record  # noqa: E402  (the FMUs' own probe)
 
 
 class HostEnvError(RuntimeError):
