@@ -19,10 +19,10 @@ import shutil
 import subprocess
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+from rigidfmu import __version__  # the one version string of the project
 
 from . import accuracy, fmus
 from .cases import CASES, Case, case as case_named
@@ -34,15 +34,8 @@ FMI_VERSIONS = ("2.0", "3.0")
 DEFAULT_DEST = Path(__file__).resolve().parents[2] / "build" / "cross-check"
 
 
-def version() -> str:
-    try:
-        return metadata.version("rigidfmu")
-    except metadata.PackageNotFoundError:
-        return "0.1.0"
-
-
 def model_dir(root: Path, fmi: str, case: Case) -> Path:
-    return Path(root) / "fmus" / fmi / "cs" / PLATFORM / VENDOR / version() / case.name
+    return Path(root) / "fmus" / fmi / "cs" / PLATFORM / VENDOR / __version__ / case.name
 
 
 def write_ref_opt(path: Path, case: Case) -> None:
@@ -78,7 +71,7 @@ def readme(case: Case, fmi: str, measured: tuple | None) -> str:
               "element of the array `r`, `R[1,2]` row 1, column 2 of `R`" if fmi == "3.0"
               else "one column per scalar variable")
     lines = [
-        f"# {case.name}: rigidfmu {version()}, FMI {fmi} co-simulation, {PLATFORM}", "",
+        f"# {case.name}: rigidfmu {__version__}, FMI {fmi} co-simulation, {PLATFORM}", "",
         f"{case.what[0].upper()}{case.what[1:]}.", "",
         f"`{case.name}.fmu` is rigidfmu's {case.model} model built with these start values "
         f"(a host sets nothing; every parameter the closed form uses is listed):", "",
