@@ -13,8 +13,10 @@
                                   (build/cross-check/; --help for its options)
 
 Each command creates the virtual environment ``.venv`` on first use and
-installs the project into it (again whenever pyproject.toml changes); ``bench``
-also installs the optional peers (Basilisk, MuJoCo: the ``peers`` extra).
+installs the project into it with the extras of pyproject.toml the command needs
+(again whenever pyproject.toml changes): ``main`` the report's, ``test`` every
+extra but the peers, ``bench`` the benchmark's and the peers (Basilisk, MuJoCo),
+``crosscheck`` the cross-check's; ``build`` and ``fuzz`` need the base install only.
 Arguments after the command are passed on (to pytest, or to the scenarios).
 """
 from __future__ import annotations
@@ -33,11 +35,16 @@ PYTHON = VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 STAMP = VENV / ".installed-pyproject"
 
 
-def ensure_venv(extras=("test", "bench")) -> None:
+# the extras of pyproject.toml each command needs (test: everything the test suite runs)
+EXTRAS = {"main": ("report",), "test": ("test",), "build": (), "bench": ("bench", "peers"),
+          "fuzz": (), "crosscheck": ("crosscheck",)}
+
+
+def ensure_venv(extras=("test",)) -> None:
     """The venv with the project and the given extras, reinstalled when pyproject.toml changed
     or an extra is missing (the stamp records what was installed)."""
     wanted = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
-    have = set()
+    have: set | None = None    # the extras installed from this pyproject.toml, None: not installed
     if PYTHON.exists() and STAMP.exists():
         text = STAMP.read_text()
         try:
@@ -46,16 +53,18 @@ def ensure_venv(extras=("test", "bench")) -> None:
             stamp = {"hash": text, "extras": ["test", "bench"]}   # a stamp of the older format
         if stamp.get("hash") == wanted:
             have = set(stamp.get("extras", ()))
-    if set(extras) <= have:
+    if have is not None and set(extras) <= have:
         return
+    have = have or set()
     extras = sorted(set(extras) | have)
     if not PYTHON.exists():
         print(f"creating the virtual environment {VENV}", flush=True)
         venv.EnvBuilder(with_pip=True).create(VENV)
-    print(f"installing the project and its extras {', '.join(extras)} into .venv", flush=True)
+    print(f"installing the project{' and its extras ' + ', '.join(extras) if extras else ''} into .venv",
+          flush=True)
     subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
-    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[{','.join(extras)}]"],
-                   check=True)
+    subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "-e",
+                    f"{ROOT}[{','.join(extras)}]" if extras else str(ROOT)], check=True)
     STAMP.write_text(json.dumps({"hash": wanted, "extras": extras}))
 
 
@@ -71,8 +80,7 @@ def main(argv: list[str]) -> int:
     if not argv or argv[0] not in commands:
         print(__doc__)
         return 2
-    # the benchmark measures the peers (Basilisk, MuJoCo) too; the tests and CI do not need them
-    ensure_venv(("test", "bench", "peers") if argv[0] == "bench" else ("test", "bench"))
+    ensure_venv(EXTRAS[argv[0]])
     command, rest = argv[0], argv[1:]
     if command == "test":
         return test(rest)

@@ -30,7 +30,10 @@ import shutil
 from pathlib import Path
 from typing import Callable, Sequence
 
-import matplotlib
+from rigidfmu_build.extras import require
+
+require("report", "the animations", "matplotlib")
+import matplotlib  # noqa: E402
 
 if not os.environ.get("DISPLAY"):
     matplotlib.use("Agg")

@@ -35,6 +35,7 @@ from fmpy import read_model_description
 from rigidfmu.core.integrators import kepler_flow
 from rigidfmu.core.so3 import rotation_angle
 from rigidfmu.core.theory import AxisymmetricFreeBody, kepler_period
+from rigidfmu_build.extras import MissingExtra, require
 from scenarios import harness
 from scenarios.harness import Fmu, mat, simulate, vec
 from scenarios.references import MU, dop853, satellite_rhs, spinner_energy, spinner_rhs
@@ -342,6 +343,10 @@ def main(argv=None) -> int:
     parser.add_argument("--satellite-horizon", type=float, default=None,
                         help="simulated time of the peers' satellite cases (default 5000 s, --quick 500 s)")
     args = parser.parse_args(argv)
+    try:   # the references' integrator (without the sweep's packages, its part is skipped)
+        require("bench", "the benchmark", "scipy")
+    except MissingExtra as exc:
+        parser.exit(2, f"{parser.prog}: {exc}\n")
     q = args.quick
     wanted = set(args.only or ["coupling", "long_horizon", "spinner", "memory", "growth", "sweep",
                                "cosim", "peers"])

@@ -48,6 +48,7 @@ import numpy as np
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
+from rigidfmu_build.extras import require
 from scenarios import harness
 from scenarios.harness import Slave
 
@@ -183,6 +184,7 @@ def detumble_time(res, omega_stop: float = OMEGA_STOP) -> float:
 
 def write_outputs(res, out_dir: Path, stem: str = "cosim_detumble") -> tuple[Path, Path]:
     """CSV of the time series and a PNG of omega and T_rot against time."""
+    require("report", "the co-simulation's figure", "matplotlib")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -23,9 +23,12 @@ import random
 import sys
 import time
 
-import mpmath as mp
+from rigidfmu_build.extras import require
 
-from rigidfmu.core import elliptic
+require("bench", "the elliptic functions' accuracy measurement", "mpmath", "scipy")
+import mpmath as mp  # noqa: E402
+
+from rigidfmu.core import elliptic  # noqa: E402
 
 
 EPS = 2.0 ** -52

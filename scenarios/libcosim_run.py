@@ -65,6 +65,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidfmu_build.extras import MissingExtra, require
+
 NS_PER_S = 1_000_000_000
 CHILD_TIMEOUT = 300.0      # s: a bound for one child run (ours take about a second)
 
@@ -355,6 +357,10 @@ def main(argv=None) -> int:
     parser.add_argument("--start", nargs="*", metavar="NAME=VALUE", help="FMU start values")
     parser.add_argument("--out", type=Path, default=None, help="write the result as CSV")
     args = parser.parse_args(argv)
+    try:
+        require("libcosim", "the libcosim run", "libcosimpy")
+    except MissingExtra as exc:
+        parser.exit(2, f"{parser.prog}: {exc}\n")
     if args.kind == "fmu":
         res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
                        start=_start_values(args.start))

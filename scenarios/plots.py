@@ -3,7 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+from rigidfmu_build.extras import require
+
+require("report", "the scenario report's figures", "matplotlib")
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -68,6 +68,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from rigidfmu_build.extras import MissingExtra, require
 from scenarios.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
                                     parse_reduction, recorded_variables, reduce_run, reduction_columns)
 from scenarios.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
@@ -136,6 +137,15 @@ def _failed_batch_rows(sweep: Sweep, batch, exc) -> list[dict]:
     return [failed_row(sweep.spec.reductions, i, p, msg) for i, p in batch]
 
 
+def require_sweep(serial: bool = False, plots: bool = False) -> None:
+    """:class:`MissingExtra` naming the extra to install if the sweep's packages are missing:
+    the table's (pandas, Parquet through pyarrow), Dask's unless ``serial``, matplotlib if
+    ``plots``."""
+    require("sweep", "the sweep", "pandas", "pyarrow", *(() if serial else ("dask", "distributed")))
+    if plots:
+        require("report", "the sweep's plots", "matplotlib")
+
+
 def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None, client=None,
               serial: bool = False, batch_size: int = 1, retries: int = 2, progress: bool = True,
               run_timeout: float | None = Limits.run_timeout, run_memory: int | None = Limits.run_memory,
@@ -157,6 +167,7 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
     up to its ``distributed.scheduler.allowed-failures``; a task that still fails becomes error
     rows).  ``task`` is the function run on the workers (tests wrap it to inject faults).
     """
+    require_sweep(serial=serial or client is not None)
     check_sweep(sweep)
     payload = make_payload(sweep.fmu)
     limits = Limits(None if run_timeout is None else float(run_timeout),
@@ -384,6 +395,10 @@ def main(argv=None) -> int:
     b.add_argument("--runs", type=int, default=32)
 
     args = p.parse_args(argv)
+    try:   # before any run: a missing package would otherwise end a long sweep
+        require_sweep(serial=args.cmd == "plot" or getattr(args, "serial", False), plots=args.cmd != "benchmark")
+    except MissingExtra as exc:
+        p.exit(2, f"{p.prog}: {exc}\n")
     from scenarios import sweep_plots
     if args.cmd == "run":
         grid = _assignments(args.grid, _values)

@@ -6,8 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidfmu_build.extras import require
+
 
 def _pyplot():
+    require("report", "the sweep's plots", "matplotlib")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

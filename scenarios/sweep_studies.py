@@ -60,9 +60,10 @@ def measure_speedup(spinner_fmu, n_runs: int = 32, repeats: int = 3, stop_time: 
     runner processes) and as the same loop through a runner process (``--serial``: the
     overhead of the runner's pipe and pickles per run), interleaved, `repeats` times; medians.
     Cluster start-up and the first FMU instantiations are excluded (a warm-up first)."""
+    from scenarios.sweep import local_cluster, require_sweep, run_sweep
+    require_sweep()
     from distributed import Client
 
-    from scenarios.sweep import local_cluster, run_sweep
     n_om = max(1, int(round(math.sqrt(n_runs))))
     omegas = np.linspace(2.0, 40.0, n_om)
     thetas = np.linspace(0.2, 1.2, math.ceil(n_runs / n_om))

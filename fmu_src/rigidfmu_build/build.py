@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -26,8 +27,10 @@ from rigidfmu_build.native.build_native import RECORD_NAME, compile_wrapper, ins
 HERE = Path(__file__).resolve().parent
 
 PACKAGE = HERE.parent / "rigidfmu"
-DEFAULT_DEST = HERE.parents[1] / "build"
-SSP_SCRIPT = HERE.parents[1] / "scenarios" / "ssp.py"   # scenarios.ssp writes the detumble loop's SSP package
+# the source checkout this module runs from (an editable install), else None (a regular install)
+CHECKOUT = HERE.parents[1] if (HERE.parents[1] / "pyproject.toml").is_file() else None
+DEFAULT_DEST = CHECKOUT / "build" if CHECKOUT else Path("build")
+SSP_MODULE = "scenarios.ssp"   # writes the detumble loop's SSP package
 
 # model identifier -> module inside rigidfmu that holds its FMI 2.0 class of that name
 MODELS = {
@@ -290,7 +293,7 @@ def build_fmi3(name: str, dest: Path = DEFAULT_DEST / FMI3_SUBDIR, preset: Prese
     return fmu
 
 
-README = HERE.parents[1] / "README.md"
+README = (CHECKOUT or Path.cwd()) / "README.md"
 
 
 def model_class(name: str):
@@ -353,6 +356,8 @@ def main(argv=None) -> int:
             print(f"built {fmu}")
         return 0
     if args.readme:
+        if not README.is_file():
+            parser.error(f"--readme rewrites the README.md of a source checkout; there is none at {README}")
         README.write_text(readme_with_tables(README.read_text()))
         print(f"updated the variable tables in {README}")
         return 0
@@ -360,11 +365,10 @@ def main(argv=None) -> int:
     for fmu in built:
         print(f"built {fmu}")
     loop = {"Satellite", "Detumbler"} <= {f.stem for f in built}
-    if loop and not args.no_ssp and SSP_SCRIPT.is_file():
+    if loop and not args.no_ssp and importlib.util.find_spec(SSP_MODULE) is not None:
         # the detumble loop as an SSP package next to its FMUs; scenarios/ssp.py defines the
         # system (from scenarios/cosim.py), so it runs as that module, in its own process
-        subprocess.run([sys.executable, "-m", "scenarios.ssp", "--fmus", str(args.dest)], check=True,
-                       cwd=SSP_SCRIPT.parents[1])
+        subprocess.run([sys.executable, "-m", SSP_MODULE, "--fmus", str(args.dest)], check=True)
     return 0
 
 

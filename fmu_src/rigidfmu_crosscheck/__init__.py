@@ -10,3 +10,7 @@
 
 Nothing here is bundled into the FMUs (they carry ``rigidfmu`` only).
 """
+from rigidfmu_build.extras import require
+
+# the references need mpmath's 40 digits and scipy's elliptic integrals and DOP853 everywhere
+require("crosscheck", "the cross-check", "scipy", "mpmath")

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from rigidfmu import __version__  # the one version string of the project
+from rigidfmu_build.build import DEFAULT_DEST as BUILD_DIR
 
 from . import accuracy, fmus
 from .cases import CASES, Case, case as case_named
@@ -31,7 +32,7 @@ from .csvio import write_csv
 VENDOR = "rigidfmu"
 PLATFORM = "linux64"
 FMI_VERSIONS = ("2.0", "3.0")
-DEFAULT_DEST = Path(__file__).resolve().parents[2] / "build" / "cross-check"
+DEFAULT_DEST = BUILD_DIR / "cross-check"
 
 
 def model_dir(root: Path, fmi: str, case: Case) -> Path:
