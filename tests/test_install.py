@@ -6,8 +6,10 @@ and a job whose extra is missing must say which extra to install.
 """
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -93,28 +95,41 @@ def built(fresh) -> dict:
             "default": _build(installed, tmp / "default", fresh["work"])}
 
 
-def _members(fmu: bytes, path: Path) -> dict:
-    path.write_bytes(fmu)
-    with zipfile.ZipFile(path) as z:
+def _members(fmu: bytes) -> dict:
+    with zipfile.ZipFile(io.BytesIO(fmu)) as z:
         return {i.filename: z.read(i) for i in z.infolist()}
+
+
+# pythonfmu3 draws the FMI 3.0 instantiationToken from uuid1 (time, MAC address) and stamps the
+# build time into generationDateAndTime: two builds of one checkout differ there, and only there
+PER_BUILD = re.compile(rb' (instantiationToken|generationDateAndTime)="[^"]*"')
+
+
+def _members_but_per_build(fmu: bytes) -> dict:
+    """The FMU's members, its modelDescription without the per-build attributes."""
+    members = _members(fmu)
+    members["modelDescription.xml"] = PER_BUILD.sub(rb" \1=?", members["modelDescription.xml"])
+    return members
 
 
 def test_installed_builder_gives_the_checkouts_fmus_byte_for_byte(fresh, built):
     """Every FMU, FMI 2.0 and 3.0, and the SSP package: those the installed ``rigidfmu-build``
-    writes without the record of the building Python equal this checkout's byte for byte; with
-    the record (the default), that member is the only difference (it names the venv)."""
+    writes without the record of the building Python equal this checkout's byte for byte (FMI
+    3.0: member for member, but for PER_BUILD); with the record (the default), that member is the
+    only difference, and it names the fresh venv."""
     ours, theirs, default = built["ours"], built["portable"], built["default"]
     expected = {"Satellite.fmu", "Spinner.fmu", "Detumbler.fmu", "Detumble.ssp", "fmi3/Satellite.fmu",
                 "fmi3/Spinner.fmu"}
     assert set(ours) == set(theirs) == set(default) == expected
-    differ = [name for name in ours if ours[name] != theirs[name]]
-    assert not differ, f"the installed builder's {differ} differ from the checkout's"
+    for name in sorted(expected):
+        if name.startswith("fmi3/"):
+            assert _members_but_per_build(ours[name]) == _members_but_per_build(theirs[name]), name
+        else:
+            assert ours[name] == theirs[name], f"the installed builder's {name} differs from the checkout's"
     for name in sorted(expected - {"Detumble.ssp"}):
-        a = _members(default[name], fresh["tmp"] / "a.zip")
-        b = _members(theirs[name], fresh["tmp"] / "b.zip")
-        assert set(a) - set(b) == {RECORD} and not set(b) - set(a), name
-        assert {n: v for n, v in a.items() if n != RECORD} == b, name
-        assert str(fresh["tmp"] / "venv") in a[RECORD].decode()
+        with_record, without = _members_but_per_build(default[name]), _members_but_per_build(theirs[name])
+        assert str(fresh["tmp"] / "venv") in with_record.pop(RECORD).decode(), name
+        assert with_record == without, name
 
 
 @pytest.mark.parametrize("fmu", ["Spinner.fmu", "fmi3/Satellite.fmu"])
