@@ -115,13 +115,14 @@ for name, fmu, start in job["cases"]:
     s.freeInstance()
     out["state"][name] = ahead == again
     # every module of the bundled package imports on this Python, in a fresh process (this one
-    # holds the FMU's copy already); the FMI 3.0 ones need pythonfmu3, which is not here
+    # holds the FMU's copy already) started in the FMU's resources, first on its path as in the
+    # FMU's own interpreter; the FMI 3.0 ones need pythonfmu3, which is not here
     import subprocess
-    check = ("import importlib, pathlib, sys; r = pathlib.Path(sys.argv[1]); sys.path.insert(0, str(r)); "
+    check = ("import importlib, pathlib; r = pathlib.Path.cwd(); "
              "mods = sorted('.'.join(p.relative_to(r).with_suffix('').parts).removesuffix('.__init__') "
              "for p in r.glob('rigidfmu_*/**/*.py') if 'fmi3' not in p.parts); "
              "[importlib.import_module(m) for m in mods]; print(len(mods))")
-    done = subprocess.run([sys.executable, "-c", check, "%s/resources" % unzipped],
+    done = subprocess.run([sys.executable, "-c", check], cwd="%s/resources" % unzipped,
                           capture_output=True, text=True)
     out["modules"][name] = int(done.stdout) if done.returncode == 0 else done.stderr[-2000:]
 print(json.dumps(out))
