@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 
 from rigidfmu_build.extras import require
 
-require("report", "the animations", "matplotlib")
+require("report", "the animation", "matplotlib")
 import matplotlib  # noqa: E402
 
 if not os.environ.get("DISPLAY"):

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from rigidfmu_build.extras import require
 
-require("report", "the scenario report's figures", "matplotlib")
+require("report", "the scenario report", "matplotlib")
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")

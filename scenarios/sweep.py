@@ -143,7 +143,7 @@ def require_sweep(serial: bool = False, plots: bool = False) -> None:
     ``plots``."""
     require("sweep", "the sweep", "pandas", "pyarrow", *(() if serial else ("dask", "distributed")))
     if plots:
-        require("report", "the sweep's plots", "matplotlib")
+        require("report", "plotting a sweep", "matplotlib")
 
 
 def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None, client=None,

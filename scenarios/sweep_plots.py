@@ -10,7 +10,7 @@ from rigidfmu_build.extras import require
 
 
 def _pyplot():
-    require("report", "the sweep's plots", "matplotlib")
+    require("report", "plotting a sweep", "matplotlib")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
