@@ -24,8 +24,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
+import tomllib
 import venv
 from pathlib import Path
 
@@ -38,6 +40,21 @@ STAMP = VENV / ".installed-pyproject"
 # the extras of pyproject.toml each command needs (test: everything the test suite runs)
 EXTRAS = {"main": ("report",), "test": ("test",), "build": (), "bench": ("bench", "peers"),
           "fuzz": (), "crosscheck": ("crosscheck",)}
+
+
+def _with_included(extras) -> set:
+    """The extras and those they include (an extra of pyproject.toml may name the project's own,
+    as test = ["rigidfmu[report,sweep,...]", ...] does)."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    out, todo = set(), list(extras)
+    while todo:
+        extra = todo.pop()
+        if extra not in out:
+            out.add(extra)
+            for req in project.get("optional-dependencies", {}).get(extra, ()):
+                own = re.match(rf"{project['name']}\[([^\]]*)\]", req)
+                todo += [e.strip() for e in own.group(1).split(",")] if own else []
+    return out
 
 
 def ensure_venv(extras=("test",)) -> None:
@@ -53,7 +70,7 @@ def ensure_venv(extras=("test",)) -> None:
             stamp = {"hash": text, "extras": ["test", "bench"]}   # a stamp of the older format
         if stamp.get("hash") == wanted:
             have = set(stamp.get("extras", ()))
-    if have is not None and set(extras) <= have:
+    if have is not None and set(extras) <= _with_included(have):
         return
     have = have or set()
     extras = sorted(set(extras) | have)

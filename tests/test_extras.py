@@ -77,5 +77,7 @@ def test_the_base_install_and_the_extras():
     dev = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(dev)
     assert set(dev.EXTRAS) == {"main", "test", "build", "bench", "fuzz", "crosscheck"}
+    # a venv made for the tests serves every command but bench without another install
+    assert dev._with_included(["test"]) == set(EXTRAS) - {"peers"}
     for command, extras in dev.EXTRAS.items():
         assert set(extras) <= set(EXTRAS), command
