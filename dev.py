@@ -87,11 +87,11 @@ def ensure_venv(extras=("test",)) -> None:
 
 def main(argv: list[str]) -> int:
     commands = {
-        "main": ["-m", "scenarios.main"],
+        "main": ["-m", "rigidfmu_scenarios.assignment.main"],
         "test": ["-m", "pytest", str(ROOT / "tests")],
         "build": ["-m", "rigidfmu_build.build"],
-        "bench": ["-m", "scenarios.benchmark"],
-        "fuzz": ["-m", "scenarios.fuzz"],
+        "bench": ["-m", "rigidfmu_scenarios.measure.benchmark"],
+        "fuzz": ["-m", "rigidfmu_scenarios.measure.fuzz"],
         "crosscheck": ["-m", "rigidfmu_crosscheck.tree"],
     }
     if not argv or argv[0] not in commands:

@@ -151,12 +151,12 @@ def test_fmpy_simulates_an_installed_fmu_as_the_checkouts(fresh, built, fmu):
 
 
 @pytest.mark.parametrize("command, extra", [
-    (["python", "-m", "scenarios.sweep", "run", "X.fmu", "--grid", "m=1,2", "--stop-time", "1",
+    (["rigidfmu-sweep", "run", "X.fmu", "--grid", "m=1,2", "--stop-time", "1",
       "--output-interval", "0.1", "--out", "t"], "sweep"),
-    (["python", "-m", "scenarios.main"], "report"),
+    (["rigidfmu-scenarios"], "report"),
     (["rigidfmu-crosscheck", "--help"], "crosscheck"),
     (["rigidfmu-validate", "--help"], "crosscheck"),
-    (["python", "-m", "scenarios.elliptic_accuracy"], "bench"),
+    (["python", "-m", "rigidfmu_scenarios.measure.elliptic_accuracy"], "bench"),
 ])
 def test_a_job_without_its_extra_says_which_to_install(fresh, command, extra):
     proc = _run([fresh["bin"] / command[0], *command[1:]], fresh["work"], check=False)

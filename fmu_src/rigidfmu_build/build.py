@@ -30,7 +30,7 @@ PACKAGE = HERE.parent / "rigidfmu"
 # the source checkout this module runs from (an editable install), else None (a regular install)
 CHECKOUT = HERE.parents[1] if (HERE.parents[1] / "pyproject.toml").is_file() else None
 DEFAULT_DEST = CHECKOUT / "build" if CHECKOUT else Path("build")
-SSP_MODULE = "scenarios.ssp"   # writes the detumble loop's SSP package
+SSP_MODULE = "rigidfmu_scenarios.coupling.ssp"   # writes the detumble loop's SSP package
 
 # model identifier -> module inside rigidfmu that holds its FMI 2.0 class of that name
 MODELS = {
@@ -366,8 +366,8 @@ def main(argv=None) -> int:
         print(f"built {fmu}")
     loop = {"Satellite", "Detumbler"} <= {f.stem for f in built}
     if loop and not args.no_ssp and importlib.util.find_spec(SSP_MODULE) is not None:
-        # the detumble loop as an SSP package next to its FMUs; scenarios/ssp.py defines the
-        # system (from scenarios/cosim.py), so it runs as that module, in its own process
+        # the detumble loop as an SSP package next to its FMUs; scenarios/coupling/ssp.py defines the
+        # system (from scenarios/coupling/cosim.py), so it runs as that module, in its own process
         subprocess.run([sys.executable, "-m", SSP_MODULE, "--fmus", str(args.dest)], check=True)
     return 0
 
