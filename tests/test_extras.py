@@ -20,7 +20,7 @@ PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
 EXTRAS = PROJECT["optional-dependencies"]
 SELF = PROJECT["name"]
 # import name -> distribution name, where they differ
-DISTRIBUTION = {"distributed": "dask", "Basilisk": "bsk"}
+DISTRIBUTION = {"distributed": "dask", "Basilisk": "bsk", "fmu_manipulation_toolbox": "fmu-manipulation-toolbox"}
 
 
 def _names(requirements: list[str]) -> set[str]:

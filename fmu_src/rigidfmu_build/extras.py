@@ -2,9 +2,9 @@
 
 The base install builds and runs the FMUs (numpy, pythonfmu, pythonfmu3, fmpy); every other job
 pulls its own packages through an extra of ``pyproject.toml`` (``report``, ``sweep``,
-``crosscheck``, ``bench``, ``peers``, ``libcosim``; ``test`` holds them all). A job whose
-packages are missing fails with :class:`MissingExtra`, which says which extra to install,
-instead of the bare ``ModuleNotFoundError`` of its first import.
+``crosscheck``, ``bench``, ``peers``, ``libcosim``, ``ecos``, ``container``; ``test`` holds all
+but the peers). A job whose packages are missing fails with :class:`MissingExtra`, which says
+which extra to install, instead of the bare ``ModuleNotFoundError`` of its first import.
 """
 from __future__ import annotations
 

@@ -34,6 +34,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from rigidfmu_build.extras import MissingExtra, require
 from rigidfmu_scenarios.coupling import ssp
 
 STEP = ssp.cosim.STEP
@@ -96,6 +97,10 @@ def main(argv=None) -> int:
                         help="the container FMU to write (default: <package>Container.fmu beside it)")
     parser.add_argument("--step", type=float, default=STEP, help="communication step, s")
     args = parser.parse_args(argv)
+    try:
+        require("container", "the container FMU", "fmu_manipulation_toolbox")
+    except MissingExtra as exc:
+        parser.exit(2, f"{parser.prog}: {exc}\n")
     out = args.out or args.package.with_name(f"{args.package.stem}Container.fmu")
     print(f"built {build_container(args.package, out, args.step)}")
     return 0
