@@ -2,7 +2,7 @@
 
 The base install builds and runs the FMUs (numpy, pythonfmu, pythonfmu3, fmpy); every other job
 pulls its own packages through an extra of ``pyproject.toml`` (``report``, ``sweep``,
-``crosscheck``, ``bench``, ``peers``, ``libcosim``, ``ecos``, ``container``; ``test`` holds all
+``crosscheck``, ``bench``, ``peers``, ``libcosim``, ``ecos``, ``container``, ``slurm``; ``test`` holds all
 but the peers). A job whose packages are missing fails with :class:`MissingExtra`, which says
 which extra to install, instead of the bare ``ModuleNotFoundError`` of its first import.
 """
