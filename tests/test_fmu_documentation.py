@@ -25,7 +25,7 @@ from xml.etree import ElementTree as ET
 import pytest
 
 from rigidfmu_build import build as fmu_build
-import fmu_icon
+from rigidfmu_build import icon as fmu_icon
 from fmu_run import built_once
 from rigidfmu_crosscheck import cases, fmus
 from system_packages import require_debian

@@ -1008,7 +1008,7 @@ ALLOWED_MEMBERS = [r"modelDescription\.xml", r"binaries/linux64/(Satellite|Spinn
                    r"resources/(satellite|spinner)_[0-9a-f]{12}\.py",
                    r"resources/pythonfmu/[a-z0-9_]+\.py",
                    r"resources/rigidfmu_python\.txt",   # the building Python, for C hosts (below)
-                   r"documentation/index\.html", r"model\.png",   # the FMU's page and icon (fmu_doc, fmu_icon)
+                   r"documentation/index\.html", r"model\.png",   # the FMU's page and icon (rigidfmu_build.doc, .icon)
                    r"resources/rigidfmu_[0-9a-f]{12}/([a-z0-9_]+/)?[a-z0-9_]+\.py"]
 
 

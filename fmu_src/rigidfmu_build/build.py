@@ -194,7 +194,7 @@ class Preset:
                                       description=self.description)
 
 
-# --- the FMU's documentation and icon (fmu_doc.py, fmu_icon.py: build-time only) --------------
+# --- the FMU's documentation and icon (doc.py, icon.py: build-time only) ----------------------
 # Not part of source_hash: that names the code an FMU runs, and the page and the icon run nothing.
 def model_info(name: str, fmi: int, preset: Preset | None = None):
     """(the FMI class, fmu_doc.ModelInfo) of the FMU ``name`` (or of ``preset``): its table with
@@ -202,7 +202,7 @@ def model_info(name: str, fmi: int, preset: Preset | None = None):
     import dataclasses
     import importlib
 
-    from fmu_doc import ModelInfo
+    from rigidfmu_build.doc import ModelInfo
 
     base = name if preset is None else preset.base
     cls = getattr(importlib.import_module(f"rigidfmu.{MODELS[base] if fmi == 2 else 'fmi3.models'}"), base)
@@ -220,8 +220,8 @@ def documentation_members(names, description: bytes, name: str, fmi: int,
     """{member: bytes} of documentation/index.html and the icon (model.png in FMI 2.0,
     terminalsAndIcons/icon.png in FMI 3.0) of the FMU whose members are ``names`` and whose model
     description is ``description``: the page names its binaries/ folders and value references."""
-    import fmu_doc
-    import fmu_icon
+    from rigidfmu_build import doc as fmu_doc
+    from rigidfmu_build import icon as fmu_icon
 
     cls, info = model_info(name, fmi, preset)
     platforms = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})

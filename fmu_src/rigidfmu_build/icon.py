@@ -234,7 +234,7 @@ def icon(model: str) -> bytes:
 
 
 def main(argv=None) -> int:
-    """Write each model's icon into a folder (to look at them): ``python fmu_icon.py DIR``."""
+    """Write each model's icon into a folder (to look at them): ``python -m rigidfmu_build.icon DIR``."""
     import argparse
     from pathlib import Path
     parser = argparse.ArgumentParser(description=main.__doc__)
