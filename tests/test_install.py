@@ -101,14 +101,16 @@ def _members(fmu: bytes) -> dict:
 
 
 # pythonfmu3 draws the FMI 3.0 instantiationToken from uuid1 (time, MAC address) and stamps the
-# build time into generationDateAndTime: two builds of one checkout differ there, and only there
-PER_BUILD = re.compile(rb' (instantiationToken|generationDateAndTime)="[^"]*"')
+# build time into generationDateAndTime: two builds of one checkout differ in those values (in the
+# model description and where the FMU quotes them, its documentation page), and only there
+PER_BUILD = re.compile(rb' (?:instantiationToken|generationDateAndTime)="([^"]+)"')
 
 
 def _members_but_per_build(fmu: bytes) -> dict:
-    """The FMU's members, its modelDescription without the per-build attributes."""
+    """The FMU's members, every per-build value of its model description masked wherever it occurs."""
     members = _members(fmu)
-    members["modelDescription.xml"] = PER_BUILD.sub(rb" \1=?", members["modelDescription.xml"])
+    for value in PER_BUILD.findall(members["modelDescription.xml"]):
+        members = {name: data.replace(value, b"(per build)") for name, data in members.items()}
     return members
 
 
