@@ -26,7 +26,7 @@ from fmpy.cross_check import validate_result
 from fmpy.cross_check.validate_vendor_repo import validate_repo, validate_test_fmu
 from fmpy.util import read_ref_opt_file
 
-import fmu_archive
+from rigidfmu_build import archive as fmu_archive
 
 from rigidfmu_crosscheck import accuracy
 from rigidfmu_crosscheck import references as ref

@@ -26,7 +26,7 @@ import pytest
 from fmpy.model_description import read_build_description, read_model_description
 from fmpy.util import fmu_info
 
-import fmu_archive
+from rigidfmu_build import archive as fmu_archive
 from fmu_run import built_once
 from rigidfmu_build.native import build_native
 from system_packages import require_debian

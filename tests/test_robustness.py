@@ -39,7 +39,7 @@ from hypothesis import strategies as st
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody
 from fmu_run import start_vector as vec
-import fmu_archive
+from rigidfmu_build import archive as fmu_archive
 from rigidfmu_build.native import build_native
 from rigidfmu_scenarios.harness import listening, status_of, steps
 

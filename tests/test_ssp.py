@@ -20,7 +20,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd
 
-import fmu_archive
+from rigidfmu_build import archive as fmu_archive
 
 from rigidfmu_scenarios.coupling import cosim, libcosim_run, ssp
 from libcosim_cases import assert_matches_jacobi, columns

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from rigidfmu_build.native.build_native import (CROSS_COMPILERS, RECORD_NAME, compile_wrapper,
                                                 cross_compiler_missing, install_into_fmu, python_record)
-from fmu_archive import check_portable, normalize_archive, own_members
+from rigidfmu_build.archive import check_portable, normalize_archive, own_members
 
 HERE = Path(__file__).resolve().parent
 
@@ -87,7 +87,7 @@ def package_sources():
 
 def source_hash(name: str, extra: str = "") -> str:
     """Hash of everything that makes the FMU: the package, this build script (its options and
-    templates) and fmu_archive.py (the model description's stamp), the native layer's sources
+    templates) and archive.py (the model description's stamp), the native layer's sources
     (C, headers, the probe and its build script) and ``extra`` (a preset's generated module)."""
     h = hashlib.sha256(name.encode())
     h.update(extra.encode())
@@ -95,7 +95,7 @@ def source_hash(name: str, extra: str = "") -> str:
         h.update(str(path.relative_to(PACKAGE)).encode())
         h.update(path.read_bytes())
     native = sorted(p for p in (HERE / "native").iterdir() if p.suffix in (".c", ".h", ".py"))
-    for path in (Path(__file__).resolve(), HERE.parent / "fmu_archive.py", *native):
+    for path in (Path(__file__).resolve(), HERE / "archive.py", *native):
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:12]

@@ -8,7 +8,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-import fmu_archive
+from rigidfmu_build import archive as fmu_archive
 import rigidfmu_build.build as fmu_build
 
 from .cases import Case

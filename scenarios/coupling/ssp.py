@@ -44,7 +44,7 @@ import zipfile
 from pathlib import Path
 
 from fmpy import read_model_description
-from fmu_archive import portable_bytes, zip_date  # one timestamp rule for every archive we write
+from rigidfmu_build.archive import portable_bytes, zip_date  # one timestamp rule for every archive we write
 
 from rigidfmu_scenarios.coupling import cosim  # the loop: its parameters, connections, step and stop time
 
@@ -172,7 +172,7 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
 def write_ssp(satellite_fmu, detumbler_fmu, dest, step: float = cosim.STEP,
               stop_time: float = cosim.STOP_TIME) -> Path:
     """Write the SSP package ``dest`` (reproducibly: sorted members, the build's timestamp), its
-    FMUs portable (fmu_archive.portable_bytes: no path of this machine)."""
+    FMUs portable (rigidfmu_build.archive.portable_bytes: no path of this machine)."""
     fmus = {"satellite": Path(satellite_fmu), "detumbler": Path(detumbler_fmu)}
     mds = {c: read_model_description(str(f)) for c, f in fmus.items()}
     members = {SSD_NAME: ssd_xml(mds, parameters(mds["satellite"], mds["detumbler"]), step,

@@ -56,7 +56,7 @@ class TableSlave(TableLifecycle, Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         # pythonfmu draws a uuid1 (time + this machine's MAC address) per object; the build
-        # writes a GUID derived from the model description's content instead (fmu_archive.describe)
+        # writes a GUID derived from the model description's content instead (rigidfmu_build.archive.describe)
         self.guid = None
         self._initial_stale = True   # outputs not yet computed from the parameters set so far
         self._rows = {scalar: (var, idx) for var in self.VARIABLES for scalar, idx in expand(var)}

@@ -187,7 +187,7 @@ def machine_paths() -> list[str]:
     prefixes and library folder (a venv's and the base interpreter's), this source tree, the
     temporary folder the build works in. Paths too general to be telling (/, /usr) are left out."""
     paths = {str(Path.home()), sys.prefix, sys.base_prefix, sys.exec_prefix,
-             str(Path(sys.executable).parent), str(HERE.parent), tempfile.gettempdir(),
+             str(Path(sys.executable).parent), str(HERE.parents[1]), tempfile.gettempdir(),
              sysconfig.get_config_var("LIBDIR") or ""}
     general = {"", "/", "/usr", "/usr/local", "/bin", "/usr/bin", "/usr/lib"}
     return sorted(p.rstrip("/") for p in paths if p.rstrip("/") not in general)
