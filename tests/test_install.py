@@ -9,7 +9,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -86,12 +85,12 @@ def _build(rigidfmu_build: list, dest: Path, cwd: Path, *options: str) -> dict:
 
 @pytest.fixture(scope="module")
 def built(fresh) -> dict:
-    """The FMUs of this checkout and of the installed builder, without the record of the building
-    Python (ours, portable), and the installed builder's default (with it)."""
+    """The FMUs of this checkout and of the installed builder for other machines (``--portable``:
+    no record of the building Python, no path of this machine), and the installed builder's
+    default (with the record)."""
     tmp, installed = fresh["tmp"], [fresh["bin"] / "rigidfmu-build"]
-    return {"ours": _build([sys.executable, "-m", "rigidfmu_build.build"], tmp / "ours", ROOT,
-                           "--no-python-record"),
-            "portable": _build(installed, tmp / "portable", fresh["work"], "--no-python-record"),
+    return {"ours": _build([sys.executable, "-m", "rigidfmu_build.build"], tmp / "ours", ROOT, "--portable"),
+            "portable": _build(installed, tmp / "portable", fresh["work"], "--portable"),
             "default": _build(installed, tmp / "default", fresh["work"])}
 
 
@@ -100,36 +99,19 @@ def _members(fmu: bytes) -> dict:
         return {i.filename: z.read(i) for i in z.infolist()}
 
 
-# pythonfmu3 draws the FMI 3.0 instantiationToken from uuid1 (time, MAC address) and stamps the
-# build time into generationDateAndTime: two builds of one checkout differ in those values (in the
-# model description and where the FMU quotes them, its documentation page), and only there
-PER_BUILD = re.compile(rb' (?:instantiationToken|generationDateAndTime)="([^"]+)"')
-
-
-def _members_but_per_build(fmu: bytes) -> dict:
-    """The FMU's members, every per-build value of its model description masked wherever it occurs."""
-    members = _members(fmu)
-    for value in PER_BUILD.findall(members["modelDescription.xml"]):
-        members = {name: data.replace(value, b"(per build)") for name, data in members.items()}
-    return members
-
-
 def test_installed_builder_gives_the_checkouts_fmus_byte_for_byte(fresh, built):
-    """Every FMU, FMI 2.0 and 3.0, and the SSP package: those the installed ``rigidfmu-build``
-    writes without the record of the building Python equal this checkout's byte for byte (FMI
-    3.0: member for member, but for PER_BUILD); with the record (the default), that member is the
-    only difference, and it names the fresh venv."""
+    """Every FMU, FMI 2.0 and 3.0, and the SSP package: the installed ``rigidfmu-build --portable``
+    writes this checkout's bytes (one SOURCE_DATE_EPOCH for both: without it a checkout dates its
+    FMUs by its last commit, an installed builder, which has no git history, by a fixed date);
+    its default build differs only by the record of the building Python, which names the venv."""
     ours, theirs, default = built["ours"], built["portable"], built["default"]
     expected = {"Satellite.fmu", "Spinner.fmu", "Detumbler.fmu", "Detumble.ssp", "fmi3/Satellite.fmu",
                 "fmi3/Spinner.fmu"}
     assert set(ours) == set(theirs) == set(default) == expected
     for name in sorted(expected):
-        if name.startswith("fmi3/"):
-            assert _members_but_per_build(ours[name]) == _members_but_per_build(theirs[name]), name
-        else:
-            assert ours[name] == theirs[name], f"the installed builder's {name} differs from the checkout's"
+        assert ours[name] == theirs[name], f"the installed builder's {name} differs from the checkout's"
     for name in sorted(expected - {"Detumble.ssp"}):
-        with_record, without = _members_but_per_build(default[name]), _members_but_per_build(theirs[name])
+        with_record, without = _members(default[name]), _members(theirs[name])
         assert str(fresh["tmp"] / "venv") in with_record.pop(RECORD).decode(), name
         assert with_record == without, name
 
