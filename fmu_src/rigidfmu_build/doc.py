@@ -6,7 +6,7 @@ rows the adapters register and write into modelDescription.xml; the value refere
 GUID / instantiation token are read from the model description the build just wrote. The
 refusal messages on the page are produced by the checks the FMU runs (the table's
 ``Var.check``, the model's ``validate``, the lifecycle's step and experiment checks), called on
-bad values (fmu_doc_refusals.py). The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
+bad values (doc_refusals.py). The page is one self-contained HTML5 file: inline CSS, the icon as a data: URI,
 no script, no reference outside itself; it holds no date, so the same sources give the same bytes.
 The binaries and sources it names are the FMU's own members, as the build passes them.
 """
@@ -26,7 +26,7 @@ from rigidfmu import __version__
 from rigidfmu.fmi.lifecycle import TableLifecycle
 from rigidfmu.fmi.table import DIMS, Var, expand, scalar_name
 
-from fmu_doc_refusals import as_text, bad_value, lifecycle_refusals, model_refusals, table_refusal
+from rigidfmu_build.doc_refusals import as_text, bad_value, lifecycle_refusals, model_refusals, table_refusal
 
 MEMBER = "documentation/index.html"
 ICON_MEMBER = {2: "model.png", 3: "terminalsAndIcons/icon.png"}   # FMI 2.0 sec. 2.3; FMI 3.0 sec. 2.5
