@@ -1,6 +1,6 @@
 """The refusals on the FMU's page: the messages the FMU's own checks produce for bad values.
 
-Build-time only (not bundled into the FMUs), used by fmu_doc.py. Each message is produced by the
+Build-time only (not bundled into the FMUs), used by doc.py. Each message is produced by the
 check the FMU runs (the table's ``Var.check``, the model's ``validate``, the lifecycle's step and
 experiment checks), called on a bad value here; a case the FMU no longer refuses stops the build,
 so the page cannot promise a refusal the FMU does not make.
@@ -8,16 +8,12 @@ so the page cannot promise a refusal the FMU does not make.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rigidfmu.fmi.errors import FmuError
 from rigidfmu.fmi.lifecycle import TableLifecycle
 from rigidfmu.fmi.table import Var, expand, scalar_name
-
-if TYPE_CHECKING:
-    from rigidfmu_build.doc import ModelInfo
 
 # model-specific refusals shown on the page: (what is wrong, parameters that make it so); the
 # message is the one the model's validate() raises for them (a case it no longer refuses stops
@@ -71,8 +67,9 @@ def _model_mixin(cls):
     return None
 
 
-def model_refusals(cls, info: ModelInfo) -> list[tuple[str, str, str]]:
-    """(what, the values, the message) of each MODEL_CHECKS case, from the model's validate()."""
+def model_refusals(cls, info) -> list[tuple[str, str, str]]:
+    """(what, the values, the message) of each MODEL_CHECKS case, from the model's validate();
+    ``info``: the page's doc.ModelInfo (not imported here: doc imports this module)."""
     mixin = _model_mixin(cls)
     out = []
     rows = {v.name: v for v in info.variables}
