@@ -1,6 +1,6 @@
 """The FMI 3.0 FMUs' second CPU: binaries/aarch64-linux, run under qemu-user on Debian's arm64 Python.
 
-fmu_src/native/build_native.py cross-builds the native layer with Debian's
+fmu_src/rigidfmu_build/native/build_native.py cross-builds the native layer with Debian's
 gcc-aarch64-linux-gnu and the flags of the x86_64 build. Here it runs: in fmpy (pure Python) on
 Debian bookworm's arm64 python3.11 + numpy 1.24 (tests/arm64_tree.py: an arm64 tree made with
 mmdebstrap, run with qemu-aarch64 -L), against the same runs in fmpy on this machine's x86_64
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import re
-import sys
 import zipfile
 from pathlib import Path
 
@@ -19,14 +18,11 @@ import pytest
 
 import arm64_tree
 from fmi3_host import FMI3_RUN, Fmu3, fmpy_jobs, host_env, host_rows, run_process
+from rigidfmu_build import build as fmu_build
+from rigidfmu_build.native import build_native
 from fmu_run import built_once
 from system_packages import require_debian
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-sys.path.insert(0, str(ROOT / "fmu_src"))
-import build_native  # noqa: E402
-import fmu_build  # noqa: E402
 
 PLATFORM = "aarch64-linux"
 CROSS_CC = build_native.CROSS_COMPILERS[PLATFORM]

@@ -26,13 +26,12 @@ import pytest
 from fmpy.model_description import read_build_description, read_model_description
 from fmpy.util import fmu_info
 
-import fmu_archive
+from rigidfmu_build import archive as fmu_archive
 from fmu_run import built_once
+from rigidfmu_build.native import build_native
 from system_packages import require_debian
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-import build_native  # noqa: E402
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
 
@@ -212,7 +211,7 @@ def test_portable_build_is_the_default_build_without_the_record(build_dir, fmi3_
     """``rigidfmu-build --portable``: no path of this machine in any member (the default build's
     only machine-specific member is the record of its Python, resources/rigidfmu_python.txt)."""
     for fmi3 in ([], ["--fmi3"]):
-        proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--portable",
+        proc = subprocess.run([sys.executable, "-m", "rigidfmu_build.build", "--portable",
                                *fmi3, "--dest", str(tmp_path)], capture_output=True, text=True,
                               timeout=300)
         assert proc.returncode == 0, proc.stderr

@@ -29,8 +29,8 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 
-import fmu_build
-import fmu_icon
+from rigidfmu_build import build as fmu_build
+from rigidfmu_build import icon as fmu_icon
 from fmu_run import built_once
 from rigidfmu_crosscheck import cases, fmus
 from system_packages import require_debian

@@ -15,7 +15,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # source folder -> the package name its top level installs as ("": its files and packages are
 # top-level modules); the mapping of pyproject.toml's package-dir
-SOURCE_ROOTS = {ROOT / "fmu_src": "", ROOT / "fmu_src" / "native": "", ROOT / "scenarios": "rigidfmu_scenarios"}
+SOURCE_ROOTS = {ROOT / "fmu_src": "", ROOT / "scenarios": "rigidfmu_scenarios"}
 MAX_LINES = 600
 
 
@@ -121,7 +121,7 @@ def path_through(component: list[str], graph: dict[str, set[str]]) -> list[str]:
 
 def test_the_import_graph_has_no_circle():
     modules = project_modules()
-    assert {"rigidfmu", "rigidfmu_crosscheck", "rigidfmu_scenarios.harness", "fmu_build",
+    assert {"rigidfmu", "rigidfmu_crosscheck", "rigidfmu_scenarios.harness", "rigidfmu_build.build",
             "rigidfmu_scenarios.studies.sweep"} <= set(modules)
     graph = {name: imports_of(name, path, modules) for name, path in modules.items()}
     assert "rigidfmu_scenarios.studies.sweep_worker" in graph["rigidfmu_scenarios.studies.sweep_run"]

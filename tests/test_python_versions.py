@@ -1,7 +1,7 @@
 """One FMU build (on the project's Python, 3.11) in hosts on CPython 3.10, 3.12 and 3.13 (issue 13).
 
 The native layer links no libpython and uses only CPython's stable ABI, looked up at run time
-(fmu_src/native/pyembed_api.h), so the same binary must run in fmpy under each of those Pythons
+(fmu_src/rigidfmu_build/native/pyembed_api.h), so the same binary must run in fmpy under each of those Pythons
 and in the project's C host with each one's libpython -- giving the outputs of the 3.11 run bit
 for bit where numpy is the same version, and to 1e-14 of each output's scale (+ 1e-15) where it is not
 (3.10 has no numpy 2.4) -- and it must refuse Python 3.9 with a message instead of failing to
@@ -23,12 +23,9 @@ import pytest
 
 import pythons
 from fmi3_host import MACHINE_BLAS
+from rigidfmu_build import host_env
+from rigidfmu_build.native import build_native
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-sys.path.insert(0, str(ROOT / "fmu_src"))
-import build_native  # noqa: E402
-import host_env  # noqa: E402
 
 OTHER = ["3.10", "3.12", "3.13"]
 CASES = {"Satellite": {"m0": 0.1}, "Spinner": {"omega0": 12.566}}
@@ -119,13 +116,14 @@ for name, fmu, start in job["cases"]:
     s.freeInstance()
     out["state"][name] = ahead == again
     # every module of the bundled package imports on this Python, in a fresh process (this one
-    # holds the FMU's copy already); the FMI 3.0 ones need pythonfmu3, which is not here
+    # holds the FMU's copy already) started in the FMU's resources, first on its path as in the
+    # FMU's own interpreter; the FMI 3.0 ones need pythonfmu3, which is not here
     import subprocess
-    check = ("import importlib, pathlib, sys; r = pathlib.Path(sys.argv[1]); sys.path.insert(0, str(r)); "
+    check = ("import importlib, pathlib; r = pathlib.Path.cwd(); "
              "mods = sorted('.'.join(p.relative_to(r).with_suffix('').parts).removesuffix('.__init__') "
              "for p in r.glob('rigidfmu_*/**/*.py') if 'fmi3' not in p.parts); "
              "[importlib.import_module(m) for m in mods]; print(len(mods))")
-    done = subprocess.run([sys.executable, "-c", check, "%s/resources" % unzipped],
+    done = subprocess.run([sys.executable, "-c", check], cwd="%s/resources" % unzipped,
                           capture_output=True, text=True)
     out["modules"][name] = int(done.stdout) if done.returncode == 0 else done.stderr[-2000:]
 print(json.dumps(out))

@@ -39,6 +39,8 @@ from hypothesis import strategies as st
 from rigidfmu.core.so3 import quat_to_rot
 from rigidfmu.core.theory import AxisymmetricFreeBody
 from fmu_run import start_vector as vec
+from rigidfmu_build import archive as fmu_archive
+from rigidfmu_build.native import build_native
 from rigidfmu_scenarios.harness import listening, status_of, steps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -1001,10 +1003,6 @@ def test_same_inputs_give_bit_identical_outputs_run_after_run_and_process_after_
 
 # --- archive hygiene and a reproducible build ------------------------------------------------------
 
-sys.path.insert(0, str(ROOT / "fmu_src" / "native"))
-import build_native  # noqa: E402
-import fmu_archive  # noqa: E402
-
 ALLOWED_MEMBERS = [r"modelDescription\.xml", r"binaries/linux64/(Satellite|Spinner)\.so",
                    r"sources/(pyembed|pymodel|rigidfmu_fmi2)\.c", r"sources/(pyembed|pyembed_api|pymodel)\.h",
                    r"sources/pyprobe\.inc",
@@ -1012,7 +1010,7 @@ ALLOWED_MEMBERS = [r"modelDescription\.xml", r"binaries/linux64/(Satellite|Spinn
                    r"resources/(satellite|spinner)_[0-9a-f]{12}\.py",
                    r"resources/pythonfmu/[a-z0-9_]+\.py",
                    r"resources/rigidfmu_python\.txt",   # the building Python, for C hosts (below)
-                   r"documentation/index\.html", r"model\.png",   # the FMU's page and icon (fmu_doc, fmu_icon)
+                   r"documentation/index\.html", r"model\.png",   # the FMU's page and icon (rigidfmu_build.doc, .icon)
                    r"resources/rigidfmu_[0-9a-f]{12}/([a-z0-9_]+/)?[a-z0-9_]+\.py"]
 
 
@@ -1032,7 +1030,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
                 data = z.read(info)
                 if name == "resources/rigidfmu_python.txt":
                     # the one member with this machine's paths, by design: the interpreter a C
-                    # host without Python starts (fmu_build.py --portable leaves it out)
+                    # host without Python starts (rigidfmu-build --portable leaves it out)
                     assert data == build_native.python_record(sys.executable, ("numpy",)), name
                     continue
                 for path in machine:
@@ -1049,7 +1047,7 @@ def test_archives_hold_only_what_they_need(satellite_fmu, spinner_fmu, build_dir
 def _build(dest, env_extra=None):
     env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
     env.update(env_extra or {})
-    proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "Satellite", "Spinner",
+    proc = subprocess.run([sys.executable, "-m", "rigidfmu_build.build", "Satellite", "Spinner",
                            "--dest", str(dest)], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return dest
@@ -1095,7 +1093,7 @@ def test_fmi3_rebuilding_gives_the_same_archives(tmp_path):
     built = []
     for folder in ("a", "b"):
         env = {k: v for k, v in os.environ.items() if k != "SOURCE_DATE_EPOCH"}
-        proc = subprocess.run([sys.executable, str(ROOT / "fmu_src" / "fmu_build.py"), "--fmi3",
+        proc = subprocess.run([sys.executable, "-m", "rigidfmu_build.build", "--fmi3",
                                "--dest", str(tmp_path / folder)], capture_output=True, text=True,
                               env=env, timeout=300)
         assert proc.returncode == 0, proc.stderr

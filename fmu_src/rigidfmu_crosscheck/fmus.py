@@ -1,6 +1,6 @@
 """The case FMUs: Satellite or Spinner built as a preset whose start values are the case's.
 
-Built with ``fmu_build`` (the project's one builder): FMI 2.0 with pythonfmu, FMI 3.0 with
+Built with ``rigidfmu_build.build`` (the project's one builder): FMI 2.0 with pythonfmu, FMI 3.0 with
 pythonfmu3, each with our native layer, exactly as ``build/`` and ``build/fmi3/`` are made.
 """
 from __future__ import annotations
@@ -8,8 +8,8 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-import fmu_archive
-import fmu_build
+from rigidfmu_build import archive as fmu_archive
+import rigidfmu_build.build as fmu_build
 
 from .cases import Case
 

@@ -74,12 +74,13 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidfmu_build.extras import MissingExtra
 from rigidfmu_scenarios.studies import sweep_slurm
 from rigidfmu_scenarios.studies.sweep_journal import journal_path
 from rigidfmu_scenarios.studies.sweep_outcome import CANNOT_RUN, INCOMPLETE, CannotRun, Incomplete, Tally
 from rigidfmu_scenarios.studies.sweep_reduce import (NUTATION_COLUMNS, failed_row, oscillation_period,  # noqa: F401
                                     parse_reduction, recorded_variables, reduce_run, reduction_columns)
-from rigidfmu_scenarios.studies.sweep_run import (WORKER_MODULES, local_cluster, run_sweep,  # noqa: F401
+from rigidfmu_scenarios.studies.sweep_run import (WORKER_MODULES, local_cluster, require_sweep, run_sweep,  # noqa: F401
                                                 write_table)
 from rigidfmu_scenarios.studies.sweep_spec import Spec, Sweep, _spec, check_sweep, grid_sweep, random_sweep  # noqa: F401
 from rigidfmu_scenarios.studies.sweep_studies import (SATELLITE_REDUCTIONS, SPINNER_REDUCTIONS,  # noqa: F401
@@ -278,6 +279,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.cmd in ("run", "studies"):
         sweep_slurm.check_arguments(p, args)
+    try:   # before any run: a missing package would otherwise end a long sweep
+        require_sweep(serial=args.cmd == "plot" or getattr(args, "serial", False), plots=args.cmd != "benchmark")
+    except MissingExtra as exc:
+        p.exit(2, f"{p.prog}: {exc}\n")
     # SIGTERM (a batch system's walltime, a kill) ends the sweep as Ctrl-C does: rows kept, status 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:

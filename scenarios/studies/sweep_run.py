@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
+from rigidfmu_build.extras import require
 from rigidfmu_scenarios.studies.sweep_dask import WORKER_MODULES, local_cluster, run_on_dask  # noqa: F401
 from rigidfmu_scenarios.studies.sweep_journal import Journal, JournalError, identity
 from rigidfmu_scenarios.studies.sweep_outcome import CannotRun, Incomplete, Tally
@@ -84,6 +85,15 @@ def _assemble(sweep: Sweep, rows: Iterable[dict]):
     return df.reset_index(drop=True)
 
 
+def require_sweep(serial: bool = False, plots: bool = False) -> None:
+    """:class:`~rigidfmu_build.extras.MissingExtra` naming the extra to install if the sweep's
+    packages are missing: the table's (pandas, Parquet through pyarrow), Dask's unless
+    ``serial``, matplotlib if ``plots``."""
+    require("sweep", "the sweep", "pandas", "pyarrow", *(() if serial else ("dask", "distributed")))
+    if plots:
+        require("report", "plotting a sweep", "matplotlib")
+
+
 def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None, client=None,
               serial: bool = False, batch_size: int = 1, retries: int = 2, progress: bool = True,
               run_timeout: float | None = Limits.run_timeout, run_memory: int | None = Limits.run_memory,
@@ -115,6 +125,7 @@ def run_sweep(sweep: Sweep, *, n_workers: int = 2, scheduler: str | None = None,
     interrupt, raises Incomplete (the journal keeps the rows). ``task`` is the function run on
     the workers (tests wrap it to inject faults).
     """
+    require_sweep(serial=serial or client is not None)
     check_sweep(sweep)
     payload = make_payload(sweep.fmu)
     limits = Limits(None if run_timeout is None else float(run_timeout),
