@@ -268,6 +268,6 @@ def test_negative_or_zero_communication_step_is_an_error(satellite_fmu):
 
 
 def test_docs_variable_tables_are_current():
-    import fmu_build
+    from rigidfmu_build import build as fmu_build
     text = fmu_build.MODELS_DOC.read_text()
     assert fmu_build.doc_with_tables(text) == text, "run: .venv/bin/rigidfmu-build --docs"

@@ -60,6 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidfmu_build.extras import MissingExtra, require
 from rigidfmu_scenarios.coupling import child_run
 
 NS_PER_S = 1_000_000_000
@@ -293,7 +294,12 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--child"]:
         return _child(*argv[1:3])
-    args = child_run.master_parser(__doc__.splitlines()[0]).parse_args(argv)
+    parser = child_run.master_parser(__doc__.splitlines()[0])
+    args = parser.parse_args(argv)
+    try:
+        require("libcosim", "the libcosim run", "libcosimpy")
+    except MissingExtra as exc:
+        parser.exit(2, f"{parser.prog}: {exc}\n")
     if args.kind == "fmu":
         res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
                        start=child_run.start_values(args.start))

@@ -3,7 +3,7 @@
     .venv/bin/python scenarios/coupling/ssp.py [--fmus build] [--out build/Detumble.ssp]
     .venv/bin/python scenarios/coupling/ssp.py --check build/Detumble.ssp
 
-The build (``fmu_src/fmu_build.py``, i.e. ``python3 dev.py build``) writes the
+The build (``rigidfmu-build``, i.e. ``python3 dev.py build``) writes the
 package next to the FMUs it built. An SSP (System Structure and
 Parameterization, Modelica Association, 1.0 of 2019-03-05) is a zip with
 ``SystemStructure.ssd`` at its root and the FMUs under ``resources/``; tools
@@ -44,7 +44,7 @@ import zipfile
 from pathlib import Path
 
 from fmpy import read_model_description
-from fmu_archive import portable_bytes, zip_date  # one timestamp rule for every archive we write
+from rigidfmu_build.archive import portable_bytes, zip_date  # one timestamp rule for every archive we write
 
 from rigidfmu_scenarios.coupling import cosim  # the loop: its parameters, connections, step and stop time
 
@@ -172,7 +172,7 @@ def ssd_xml(mds: dict, values: dict, step: float = cosim.STEP,
 def write_ssp(satellite_fmu, detumbler_fmu, dest, step: float = cosim.STEP,
               stop_time: float = cosim.STOP_TIME) -> Path:
     """Write the SSP package ``dest`` (reproducibly: sorted members, the build's timestamp), its
-    FMUs portable (fmu_archive.portable_bytes: no path of this machine)."""
+    FMUs portable (rigidfmu_build.archive.portable_bytes: no path of this machine)."""
     fmus = {"satellite": Path(satellite_fmu), "detumbler": Path(detumbler_fmu)}
     mds = {c: read_model_description(str(f)) for c, f in fmus.items()}
     members = {SSD_NAME: ssd_xml(mds, parameters(mds["satellite"], mds["detumbler"]), step,

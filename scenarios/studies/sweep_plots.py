@@ -6,8 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidfmu_build.extras import require
+
 
 def _pyplot():
+    require("report", "plotting a sweep", "matplotlib")
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
