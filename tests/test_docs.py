@@ -351,8 +351,8 @@ def all_problems() -> dict[Shown, list[str]]:
 
 @pytest.mark.parametrize("doc", DOCS, ids=[str(d.relative_to(ROOT)) for d in DOCS])
 def test_every_command_shown_parses(doc, all_problems):
-    mine = {s: p for s, p in all_problems.items() if s.doc == doc}
-    assert not any(mine.values()), "commands in the manual that do not work:\n" + report(mine)
+    bad = report({s: p for s, p in all_problems.items() if s.doc == doc})
+    assert not bad, "commands in the manual that do not work:\n" + bad
 
 
 def test_the_readme_shows_the_two_setup_commands_and_what_ci_runs():
