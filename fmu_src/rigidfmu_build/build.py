@@ -334,7 +334,9 @@ def cross_wrappers(dest: Path, platforms: str = "auto", note=print) -> dict[str,
     return out
 
 
-README = (CHECKOUT or Path.cwd()) / "README.md"
+# the manual page whose variable tables are generated from the models' tables (in a
+# source checkout)
+MODELS_DOC = (CHECKOUT or Path.cwd()) / "docs" / "models.md"
 
 
 def model_class(name: str):
@@ -342,8 +344,8 @@ def model_class(name: str):
     return getattr(importlib.import_module(f"rigidfmu.{MODELS[name]}"), name)
 
 
-def readme_with_tables(text: str) -> str:
-    """README text with every ``<!-- variables:NAME -->`` block regenerated from the model's table."""
+def doc_with_tables(text: str) -> str:
+    """The page's text with every ``<!-- variables:NAME -->`` block regenerated from the model's table."""
     from rigidfmu.fmi.table import markdown_table
 
     for name in MODELS:
@@ -381,8 +383,8 @@ def main(argv=None) -> int:
     parser.add_argument("models", nargs="*", choices=[[], *MODELS], default=[],
                         help="models to build (default: all)")
     parser.add_argument("--dest", type=Path, default=DEFAULT_DEST, help="output folder")
-    parser.add_argument("--readme", action="store_true",
-                        help="regenerate the variable tables in README.md instead of building")
+    parser.add_argument("--docs", action="store_true",
+                        help="regenerate the variable tables in docs/models.md instead of building")
     parser.add_argument("--portable", action="store_true",
                         help="FMUs to hand to other machines: no record of this interpreter "
                              "(resources/" + RECORD_NAME + "), and the build fails if any member "
@@ -416,11 +418,11 @@ def main(argv=None) -> int:
                              platforms=args.platforms, portable=args.portable):
             print(f"built {fmu}")
         return 0
-    if args.readme:
-        if not README.is_file():
-            parser.error(f"--readme rewrites the README.md of a source checkout; there is none at {README}")
-        README.write_text(readme_with_tables(README.read_text()))
-        print(f"updated the variable tables in {README}")
+    if args.docs:
+        if not MODELS_DOC.is_file():
+            parser.error(f"--docs rewrites the docs/models.md of a source checkout; there is none at {MODELS_DOC}")
+        MODELS_DOC.write_text(doc_with_tables(MODELS_DOC.read_text()))
+        print(f"updated the variable tables in {MODELS_DOC}")
         return 0
     built = build_all(args.dest, args.models or None, record_python=not args.no_python_record,
                       portable=args.portable)
