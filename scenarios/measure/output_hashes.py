@@ -1,5 +1,6 @@
-"""Hashes of every output column of the built FMUs over a fixed set of runs: the proof that a
-restructuring changed no output bit.
+"""Hashes of every output column of the built FMUs over a fixed set of runs.
+
+The proof that a restructuring changed no output bit.
 
     .venv/bin/python scenarios/measure/output_hashes.py run BUILD_DIR hashes.json   # BUILD_DIR/fmi3/ too
     .venv/bin/python scenarios/measure/output_hashes.py compare before.json after.json

@@ -1,6 +1,7 @@
-"""The per-step cost of two builds of the FMUs, side by side in one process: the proof that a
-change (a restructuring) made nothing slower, on a shared machine where only figures measured
-in one run compare.
+"""The per-step cost of two builds of the FMUs, side by side in one process.
+
+The proof that a change (a restructuring) made nothing slower, on a shared machine where only
+figures measured in one run compare.
 
     .venv/bin/python -m rigidfmu_scenarios.measure.step_cost_ab BEFORE_DIR AFTER_DIR [--steps 8000] [--repeats 5]
     .venv/bin/python -m rigidfmu_scenarios.measure.step_cost_ab BEFORE_DIR AFTER_DIR --cosim [--dt 1e-3]
