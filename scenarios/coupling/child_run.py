@@ -21,6 +21,8 @@ from typing import Callable
 
 import numpy as np
 
+from rigidfmu_build.extras import MissingExtra
+
 
 def in_children(script, jobs: list[tuple[str, dict]], timeout: float, error: type[Exception],
                 master: str, check: Callable[[str], str | None] | None = None) -> list[np.ndarray]:
@@ -90,6 +92,25 @@ def start_values(pairs) -> dict:
             raise SystemExit(f"--start {pair!r}: expected NAME=VALUE")
         out[name] = float(value)
     return out
+
+
+def run_master(parser: argparse.ArgumentParser, args: argparse.Namespace, in_child: Callable[..., np.ndarray],
+               master: str, requirement: Callable[[], None], exact_time: bool = False,
+               **ssp_options) -> int:
+    """After ``master_parser``: check the master's extra (``requirement()``, a ``require`` call:
+    exit 2 naming the extra when it is missing), run the FMU or the SSP system in a child, report
+    the result."""
+    try:
+        requirement()
+    except MissingExtra as exc:
+        parser.exit(2, f"{parser.prog}: {exc}\n")
+    if args.kind == "fmu":
+        res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
+                       start=start_values(args.start))
+    else:
+        res = in_child("ssp", ssp=args.path, stop_time=args.stop, step=args.step, **ssp_options)
+    report(master, res, args.out, exact_time=exact_time)
+    return 0
 
 
 def report(master: str, res: np.ndarray, out: Path | None, exact_time: bool = False) -> None:

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rigidfmu_build.extras import MissingExtra, require
+from rigidfmu_build.extras import require
 from rigidfmu_scenarios.coupling import child_run
 
 CHILD_TIMEOUT = 300.0      # s: a bound for one child run (ours take about a second)
@@ -196,18 +196,9 @@ def main(argv=None) -> int:
                         help="the SSP parameter set to apply (default: the package's own name for "
                              "them; '' applies none)")
     args = parser.parse_args(argv)
-    try:
-        require("ecos", "the ecos run", "ecospy")
-    except MissingExtra as exc:
-        parser.exit(2, f"{parser.prog}: {exc}\n")
-    if args.kind == "fmu":
-        res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
-                       start=child_run.start_values(args.start))
-    else:
-        res = in_child("ssp", ssp=args.path, stop_time=args.stop, step=args.step,
-                       parameter_set=args.parameter_set)
-    child_run.report("ecos", res, args.out, exact_time=True)   # its accumulated clock
-    return 0
+    return child_run.run_master(parser, args, in_child, "ecos", lambda: require("ecos", "the ecos run", "ecospy"),
+                                exact_time=True,   # its accumulated clock
+                                parameter_set=args.parameter_set)
 
 
 if __name__ == "__main__":

@@ -60,7 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rigidfmu_build.extras import MissingExtra, require
+from rigidfmu_build.extras import require
 from rigidfmu_scenarios.coupling import child_run
 
 NS_PER_S = 1_000_000_000
@@ -296,17 +296,8 @@ def main(argv=None) -> int:
         return _child(*argv[1:3])
     parser = child_run.master_parser(__doc__.splitlines()[0])
     args = parser.parse_args(argv)
-    try:
-        require("libcosim", "the libcosim run", "libcosimpy")
-    except MissingExtra as exc:
-        parser.exit(2, f"{parser.prog}: {exc}\n")
-    if args.kind == "fmu":
-        res = in_child("fmu", fmu=args.path, stop_time=args.stop or 10.0, step=args.step or 0.1,
-                       start=child_run.start_values(args.start))
-    else:
-        res = in_child("ssp", ssp=args.path, stop_time=args.stop, step=args.step)
-    child_run.report("libcosim", res, args.out)
-    return 0
+    return child_run.run_master(parser, args, in_child, "libcosim",
+                                lambda: require("libcosim", "the libcosim run", "libcosimpy"))
 
 
 if __name__ == "__main__":
